@@ -1,0 +1,88 @@
+"""Serial kinematic chain: forward kinematics and the geometric Jacobian, batched over samples.
+
+A chain of ``n`` revolute joints is stored the way URDF and pinocchio store it: joint ``i`` sits at
+a fixed placement ``origins[i]`` in the frame of link ``i-1`` and turns about the unit ``axes[i]``
+of its own frame; the flange (``tool0``, REP-199) is a fixed placement in the last link's frame:
+
+    F_0 = I (robot base),  F_i = F_{i-1} @ origins[i-1] @ Rot(axes[i-1], q_i),  F_{n+1} = F_n @ flange
+
+pinocchio is the reference implementation (``engine.robots.model`` builds a ``pin.Model`` from the
+same numbers and the tests compare both); this numpy version evaluates thousands of samples per
+call, which is what the optimiser's objective needs (DESIGN.md: batch the numpy work).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from engine.transforms import Array, axis_angle_to_matrix
+
+
+@dataclass(frozen=True)
+class SerialChain:
+    """Fixed geometry of a serial revolute chain (metres, radians).
+
+    Attributes:
+        origins: ``(n, 4, 4)`` placement of joint i in the frame of link i-1.
+        axes: ``(n, 3)`` unit rotation axis of joint i in its own frame.
+        flange: ``(4, 4)`` placement of ``tool0`` in the frame of link n.
+    """
+
+    origins: Array
+    axes: Array
+    flange: Array
+
+    @property
+    def n_joints(self) -> int:
+        return int(self.origins.shape[0])
+
+    def frames(self, q: Array) -> Array:
+        """Frames of every link, ``(..., n + 2, 4, 4)``: base, link 1..n, tool0 (all in base)."""
+        q = np.asarray(q, dtype=float)
+        n = self.n_joints
+        lead = q.shape[:-1]
+        out = np.empty(lead + (n + 2, 4, 4))
+        out[..., 0, :, :] = np.eye(4)
+        joint = np.zeros(lead + (4, 4))
+        joint[..., 3, 3] = 1.0
+        current = np.broadcast_to(np.eye(4), lead + (4, 4))
+        for i in range(n):
+            joint[..., :3, :3] = axis_angle_to_matrix(self.axes[i], q[..., i])
+            current = current @ self.origins[i] @ joint
+            out[..., i + 1, :, :] = current
+        out[..., n + 1, :, :] = current @ self.flange
+        return out
+
+    def forward(self, q: Array) -> Array:
+        """Pose of ``tool0`` in the base frame, ``(..., 4, 4)``."""
+        return self.frames(q)[..., -1, :, :]
+
+    def jacobian(self, q: Array, frames: Array | None = None) -> Array:
+        """Geometric Jacobian of ``tool0`` in the base frame, ``(..., 6, n)`` (eq. 9).
+
+        Rows are (linear; angular) velocity of the tool0 origin: column i is
+        ``[z_i x (p_e - o_i); z_i]`` with ``z_i`` joint i's axis and ``o_i`` its origin in base.
+        ``frames`` may pass the result of :meth:`frames` to avoid recomputing it.
+        """
+        F = self.frames(q) if frames is None else frames
+        n = self.n_joints
+        R = F[..., 1 : n + 1, :3, :3]
+        z = np.einsum("...ij,...j->...i", R, np.broadcast_to(self.axes, R.shape[:-1]))
+        o = F[..., 1 : n + 1, :3, 3]
+        pe = F[..., n + 1, None, :3, 3]
+        lin = np.cross(z, pe - o)
+        return np.swapaxes(np.concatenate([lin, z], axis=-1), -1, -2)
+
+
+def manipulability_measure(J: Array) -> Array:
+    """|det J| for square Jacobians, sqrt(det(J J^T)) for redundant ones (eq. 10's integrand).
+
+    Both are the volume of the manipulability ellipsoid up to a constant [Yoshikawa85]; neither
+    depends on the frame the Jacobian is written in, but both scale with length^3 (use metres).
+    """
+    J = np.asarray(J, dtype=float)
+    if J.shape[-1] == J.shape[-2]:
+        return np.abs(np.linalg.det(J))
+    return np.sqrt(np.maximum(np.linalg.det(J @ np.swapaxes(J, -1, -2)), 0.0))

@@ -1,0 +1,190 @@
+"""Rigid transforms: rotations, homogeneous matrices, quaternions, batched over leading axes.
+
+Conventions (see DESIGN.md):
+
+* Homogeneous transforms are 4x4 arrays; every function accepts a stack ``(..., 4, 4)``.
+* Quaternions are (w, x, y, z), the order spelled on the wire as ``quat_wxyz``.
+* Placement angles use today's names (ROS REP-103): ``R = Rz(yaw) @ Ry(pitch) @ Rx(roll)``.
+  The paper (eq. 2) writes the same product as ``Rot(z, phi) Rot(y, theta) Rot(x, psi)`` and
+  calls phi "roll" and psi "yaw" (Paul's naming); only the names differ.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+Array = NDArray[np.float64]
+
+
+def rot_x(angle: ArrayLike) -> Array:
+    """Rotation about x by ``angle`` (radians); shape ``(..., 3, 3)``."""
+    a = np.asarray(angle, dtype=float)
+    c, s = np.cos(a), np.sin(a)
+    o, z = np.ones_like(a), np.zeros_like(a)
+    return np.stack([o, z, z, z, c, -s, z, s, c], axis=-1).reshape(a.shape + (3, 3))
+
+
+def rot_y(angle: ArrayLike) -> Array:
+    """Rotation about y by ``angle`` (radians); shape ``(..., 3, 3)``."""
+    a = np.asarray(angle, dtype=float)
+    c, s = np.cos(a), np.sin(a)
+    o, z = np.ones_like(a), np.zeros_like(a)
+    return np.stack([c, z, s, z, o, z, -s, z, c], axis=-1).reshape(a.shape + (3, 3))
+
+
+def rot_z(angle: ArrayLike) -> Array:
+    """Rotation about z by ``angle`` (radians); shape ``(..., 3, 3)``."""
+    a = np.asarray(angle, dtype=float)
+    c, s = np.cos(a), np.sin(a)
+    o, z = np.ones_like(a), np.zeros_like(a)
+    return np.stack([c, -s, z, s, c, z, z, z, o], axis=-1).reshape(a.shape + (3, 3))
+
+
+def rpy_to_matrix(roll: ArrayLike, pitch: ArrayLike, yaw: ArrayLike) -> Array:
+    """``R = Rz(yaw) Ry(pitch) Rx(roll)`` (eq. 2 in today's names); shape ``(..., 3, 3)``."""
+    return rot_z(yaw) @ rot_y(pitch) @ rot_x(roll)
+
+
+def matrix_to_rpy(R: ArrayLike) -> Array:
+    """Inverse of :func:`rpy_to_matrix`: returns ``(..., 3)`` as (roll, pitch, yaw).
+
+    pitch is in [-pi/2, pi/2]; at gimbal lock (|pitch| = pi/2) roll is set to 0.
+    """
+    R = np.asarray(R, dtype=float)
+    sp = np.clip(-R[..., 2, 0], -1.0, 1.0)
+    pitch = np.arcsin(sp)
+    cp = np.sqrt(R[..., 2, 1] ** 2 + R[..., 2, 2] ** 2)
+    lock = cp < 1e-12
+    roll = np.where(lock, 0.0, np.arctan2(R[..., 2, 1], R[..., 2, 2]))
+    yaw = np.where(
+        lock,
+        np.arctan2(-R[..., 0, 1], R[..., 1, 1]),
+        np.arctan2(R[..., 1, 0], R[..., 0, 0]),
+    )
+    return np.stack([roll, pitch, yaw], axis=-1)
+
+
+def homogeneous(R: ArrayLike, p: ArrayLike) -> Array:
+    """Assemble ``(..., 4, 4)`` from rotations ``(..., 3, 3)`` and translations ``(..., 3)``."""
+    R = np.asarray(R, dtype=float)
+    p = np.asarray(p, dtype=float)
+    shape = np.broadcast_shapes(R.shape[:-2], p.shape[:-1])
+    T = np.zeros(shape + (4, 4))
+    T[..., :3, :3] = R
+    T[..., :3, 3] = p
+    T[..., 3, 3] = 1.0
+    return T
+
+
+def placement_matrix(x: ArrayLike) -> Array:
+    """[part(Omega)] of eq. 2 from ``(..., 6)`` = (x, y, z, roll, pitch, yaw)."""
+    x = np.asarray(x, dtype=float)
+    return homogeneous(rpy_to_matrix(x[..., 3], x[..., 4], x[..., 5]), x[..., :3])
+
+
+def matrix_to_placement(T: ArrayLike) -> Array:
+    """Inverse of :func:`placement_matrix`: ``(..., 6)`` = (x, y, z, roll, pitch, yaw)."""
+    T = np.asarray(T, dtype=float)
+    return np.concatenate([T[..., :3, 3], matrix_to_rpy(T[..., :3, :3])], axis=-1)
+
+
+def inverse(T: ArrayLike) -> Array:
+    """Inverse of rigid transforms ``(..., 4, 4)`` (uses R^T, not a general inverse)."""
+    T = np.asarray(T, dtype=float)
+    Rt = np.swapaxes(T[..., :3, :3], -1, -2)
+    return homogeneous(Rt, -np.einsum("...ij,...j->...i", Rt, T[..., :3, 3]))
+
+
+def axis_angle_to_matrix(axis: ArrayLike, angle: ArrayLike) -> Array:
+    """Rodrigues' formula: rotation by ``angle`` about unit ``axis``; ``(..., 3, 3)``."""
+    u = np.asarray(axis, dtype=float)
+    a = np.asarray(angle, dtype=float)[..., None, None]
+    K = skew(u)
+    eye = np.broadcast_to(np.eye(3), K.shape)
+    return eye + np.sin(a) * K + (1.0 - np.cos(a)) * (K @ K)
+
+
+def matrix_to_axis_angle(R: ArrayLike) -> tuple[Array, Array]:
+    """Axis ``(..., 3)`` and angle ``(...)`` in [0, pi] of rotations; the axis is z at angle 0.
+
+    Numerically robust near 0 and near pi (uses the symmetric part there).
+    """
+    R = np.asarray(R, dtype=float)
+    cos = np.clip((np.trace(R, axis1=-2, axis2=-1) - 1.0) / 2.0, -1.0, 1.0)
+    w = np.stack(
+        [R[..., 2, 1] - R[..., 1, 2], R[..., 0, 2] - R[..., 2, 0], R[..., 1, 0] - R[..., 0, 1]],
+        axis=-1,
+    )
+    sin = 0.5 * np.linalg.norm(w, axis=-1)
+    angle = np.arctan2(sin, cos)
+    axis = np.zeros(R.shape[:-2] + (3,))
+    axis[..., 2] = 1.0
+    regular = sin > 1e-7
+    axis = np.where(regular[..., None], w / np.maximum(2.0 * sin, 1e-300)[..., None], axis)
+    # Near pi the antisymmetric part vanishes; the axis is the dominant column of (R + I) / 2.
+    near_pi = (~regular) & (cos < 0.0)
+    if np.any(near_pi):
+        B = (R[near_pi] + np.eye(3)) / 2.0
+        col = np.argmax(np.einsum("nii->ni", B), axis=-1)
+        v = B[np.arange(B.shape[0]), :, col]
+        v = v / np.linalg.norm(v, axis=-1, keepdims=True)
+        axis[near_pi] = v
+    return axis, angle
+
+
+def skew(v: ArrayLike) -> Array:
+    """Cross-product matrix ``[v]x`` of ``(..., 3)`` vectors; ``(..., 3, 3)``."""
+    v = np.asarray(v, dtype=float)
+    z = np.zeros(v.shape[:-1])
+    return np.stack(
+        [z, -v[..., 2], v[..., 1], v[..., 2], z, -v[..., 0], -v[..., 1], v[..., 0], z], axis=-1
+    ).reshape(v.shape[:-1] + (3, 3))
+
+
+def quat_wxyz_to_matrix(q: ArrayLike) -> Array:
+    """Rotation matrix ``(..., 3, 3)`` of unit quaternions ``(..., 4)`` in (w, x, y, z) order."""
+    q = np.asarray(q, dtype=float)
+    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
+    w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    return np.stack(
+        [
+            1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
+            2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
+            2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y),
+        ],
+        axis=-1,
+    ).reshape(q.shape[:-1] + (3, 3))
+
+
+def matrix_to_quat_wxyz(R: ArrayLike) -> Array:
+    """Unit quaternion (w, x, y, z) with w >= 0 of rotations ``(..., 3, 3)`` (Shepperd's method)."""
+    R = np.asarray(R, dtype=float)
+    flat = R.reshape(-1, 3, 3)
+    out = np.empty((flat.shape[0], 4))
+    for i, m in enumerate(flat):
+        tr = m[0, 0] + m[1, 1] + m[2, 2]
+        if tr > 0:
+            s = 2.0 * np.sqrt(tr + 1.0)
+            out[i] = [0.25 * s, (m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s]
+        elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
+            s = 2.0 * np.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2])
+            out[i] = [(m[2, 1] - m[1, 2]) / s, 0.25 * s, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s]
+        elif m[1, 1] > m[2, 2]:
+            s = 2.0 * np.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2])
+            out[i] = [(m[0, 2] - m[2, 0]) / s, (m[0, 1] + m[1, 0]) / s, 0.25 * s, (m[1, 2] + m[2, 1]) / s]
+        else:
+            s = 2.0 * np.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1])
+            out[i] = [(m[1, 0] - m[0, 1]) / s, (m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s]
+    out *= np.where(out[:, :1] < 0, -1.0, 1.0)
+    out /= np.linalg.norm(out, axis=-1, keepdims=True)
+    return out.reshape(R.shape[:-2] + (4,))
+
+
+def pose_error(A: ArrayLike, B: ArrayLike) -> tuple[Array, Array]:
+    """Position error (m) and rotation error (rad) between poses ``A`` and ``B``, ``(...)`` each."""
+    A = np.asarray(A, dtype=float)
+    B = np.asarray(B, dtype=float)
+    dp = np.linalg.norm(A[..., :3, 3] - B[..., :3, 3], axis=-1)
+    _, angle = matrix_to_axis_angle(np.swapaxes(A[..., :3, :3], -1, -2) @ B[..., :3, :3])
+    return dp, angle
