@@ -1,0 +1,62 @@
+"""Joint trajectories along the path (eq. 8, 11): turns of long-range joints and limit violations.
+
+Analytic IK gives principal joint values in (-pi, pi]. A joint whose range exceeds 2 pi (UR arms:
++-2 pi; KUKA A4/A6: +-350 deg) can reach the same pose with q + 2 pi k, and a continuous motion
+through +-pi must not be read as a jump. Along one IK branch the trajectory is therefore unwrapped
+(consecutive samples differ by less than pi) and then shifted by whole turns, per joint, to the
+copy that violates the limits least (ties: closest to mid-range). The controller can follow that
+copy without a wrap-around: it is the one an exported program commands.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from engine.transforms import Array
+
+_TURNS = np.arange(-2, 3)
+
+
+def fill_gaps(q: Array, valid: Array) -> Array:
+    """Replace invalid (unreachable) samples ``(..., S, n)`` by the nearest earlier valid one.
+
+    Leading invalid samples take the first valid one; rows with no valid sample become 0. This
+    keeps unwrapping and collision queries finite; the caller masks those samples' terms.
+    """
+    q = np.array(q, dtype=float)
+    S = q.shape[-2]
+    idx = np.where(valid, np.arange(S), -1)
+    idx = np.maximum.accumulate(idx, axis=-1)
+    first = np.argmax(valid, axis=-1)
+    idx = np.where(idx < 0, first[..., None], idx)
+    out = np.take_along_axis(q, idx[..., None], axis=-2)
+    out[~np.any(valid, axis=-1)] = 0.0
+    return out
+
+
+def fit_turns(q: Array, lower: Array, upper: Array) -> Array:
+    """Unwrap ``q (..., S, n)`` along S and shift each joint by 2 pi k to fit ``[lower, upper]``.
+
+    k is chosen per joint and trajectory among -2..2 to minimise the summed squared violation
+    (the joint-limit penalty, eq. 16), then the distance of the mean from mid-range.
+    """
+    qu = np.unwrap(q, axis=-2)
+    shifted = qu[..., None] + 2.0 * np.pi * _TURNS  # (..., S, n, 5)
+    lo = lower[:, None]
+    hi = upper[:, None]
+    viol = np.maximum(lo - shifted, 0.0) + np.maximum(shifted - hi, 0.0)
+    cost = np.sum(viol**2, axis=-3)  # (..., n, 5)
+    centre = np.abs(np.mean(shifted, axis=-3) - (lo + hi) / 2.0)
+    # Violation dominates; the centring term only breaks ties between copies that both fit.
+    best = np.argmin(cost * 1e6 + centre * 1e-6, axis=-1)  # (..., n)
+    return qu + 2.0 * np.pi * _TURNS[best][..., None, :]
+
+
+def limit_violation(q: Array, lower: Array, upper: Array) -> Array:
+    """Amount (rad) by which each joint of ``q (..., n)`` lies outside its limits; 0 inside."""
+    return np.maximum(lower - q, 0.0) + np.maximum(q - upper, 0.0)
+
+
+def limit_margin(q: Array, lower: Array, upper: Array) -> Array:
+    """Distance (rad) of each joint to its nearest limit; negative when outside (eq. 11)."""
+    return np.minimum(q - lower, upper - q)

@@ -1,0 +1,174 @@
+"""The objective of the placement search: manipulability (eq. 10) plus penalties (eq. 16, 20-23).
+
+For placements Omega (a batch ``X (B, 6)``) and one IK branch:
+
+    f_m    = sum_k  int_0^1 |1 / det J(k, r)| dr                      (eq. 10)
+    f_j    = sum_k  int_0^1 sum_l (theta_l - theta_l^+-)^2 delta(l) dr  (eq. 16)
+    f_ca   = sum_k  int_0^1 sum_pairs P_ca dr                          (eq. 20)
+    f_u    = sum_i (violation of the user bound i)^2                    (eq. 22)
+    f_reach= sum_k  int_0^1 residual^2 dr   over samples out of reach
+    F      = f_m + beta * (f_j + f_ca + f_u + f_reach)                  (eq. 23-24)
+
+Choices where the paper is loose (written down, as DESIGN.md asks):
+
+* Redundant arms use sqrt(det(J J^T)) in place of |det J| (Yoshikawa's measure).
+* ``1 / |det J|`` is capped at ``1 / det_floor`` with ``det_floor = 1e-3 * det_ref`` (the robot's
+  median |det J|), so a sample on a singularity is a very high but finite cost.
+* A sample out of reach costs ``(1 + residual / 1 cm) / det_floor`` in f_m, continuing the
+  singular barrier that surrounds the reachable region, plus ``residual^2`` in f_reach so the
+  optimiser has a slope back into reach.
+* Collision (eq. 21): with d the signed distance (negative = penetration depth),
+  ``P_ca = (SD - d)^2`` for ``d < SD`` and 0 beyond. For 0 < d < SD this is the paper's
+  ``(d - SD)^2``; inside an obstacle it keeps growing with the depth, as the paper's
+  ``depth^2 + SD^2`` does, but without the kink at d = 0.
+* Penalties use limits shrunk by ``joint_margin`` and ``SD + clearance_margin`` (see
+  :class:`engine.problem.SolverSettings`): the exterior penalty leaves an O(1/beta) violation,
+  which the margins absorb so that the certificate holds on the true limits.
+* The integrals use the quadrature of :func:`engine.path.quadrature_samples` (Gauss-Lobatto).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from engine.joint_space import fill_gaps, fit_turns, limit_violation
+from engine.path import PathSamples
+from engine.problem import Problem
+from engine.transforms import Array
+
+REACH_SCALE_M = 0.01
+
+
+@dataclass(frozen=True)
+class Evaluation:
+    """Terms of the objective for a batch of B placements on S samples.
+
+    Attributes:
+        q: ``(B, S, n)`` joint values (unreachable samples filled from neighbours).
+        reachable: ``(B, S)`` whether IK found the pose on this branch.
+        residual: ``(B, S)`` reach residual (m), 0 where reachable.
+        det_j: ``(B, S)`` signed det J (square arms) or sqrt det(J J^T).
+        joint_violation: ``(B, S)`` worst joint-limit violation (rad) against the true limits.
+        clearance: ``(B, S)`` smallest signed distance (m) of the robot to anything, or None.
+        f_m, f_j, f_ca, f_u, f_reach: ``(B,)`` the objective's terms (see module docstring).
+    """
+
+    q: Array
+    reachable: Array
+    residual: Array
+    det_j: Array
+    joint_violation: Array
+    clearance: Array | None
+    f_m: Array
+    f_j: Array
+    f_ca: Array
+    f_u: Array
+    f_reach: Array
+
+    @property
+    def penalty(self) -> Array:
+        """Sum of the penalty terms, ``(B,)``."""
+        return self.f_j + self.f_ca + self.f_u + self.f_reach
+
+    def total(self, beta: float) -> Array:
+        """F of eq. 24 at penalty weight ``beta``, ``(B,)``."""
+        return self.f_m + beta * self.penalty
+
+
+def joint_trajectory(
+    problem: Problem, X: Array, branch: int, samples: PathSamples | None = None
+) -> tuple[Array, Array, Array]:
+    """Joint values on ``branch`` along the path for placements ``X (B, 6)`` (eq. 8).
+
+    Returns ``q (B, S, n)`` unwrapped and fitted to the limits (see :mod:`engine.joint_space`),
+    ``reachable (B, S)`` and the reach ``residual (B, S)`` in metres.
+    """
+    robot = problem.robot
+    T = problem.flange_targets(X, samples)
+    B, S = T.shape[:2]
+    q, residual = robot.ik.solve(T.reshape(B * S, 4, 4), branch)
+    q = q.reshape(B, S, robot.n_joints)
+    residual = np.asarray(residual, dtype=float).reshape(B, S)
+    reachable = np.all(np.isfinite(q), axis=-1)
+    residual = np.where(reachable, 0.0, np.maximum(residual, 0.0))
+    q = fit_turns(fill_gaps(q, reachable), robot.lower, robot.upper)
+    return q, reachable, residual
+
+
+def signed_manipulability(problem: Problem, q: Array, frames: Array | None = None) -> Array:
+    """det J (signed, square arms) or sqrt det(J J^T) (redundant arms) for ``q (..., n)``."""
+    J = problem.robot.chain.jacobian(q, frames)
+    if J.shape[-1] == 6:
+        return np.linalg.det(J)
+    return np.sqrt(np.maximum(np.linalg.det(J @ np.swapaxes(J, -1, -2)), 0.0))
+
+
+def evaluate(
+    problem: Problem,
+    X: Array,
+    branch: int,
+    samples: PathSamples | None = None,
+    exact_below: float | None = -1.0,
+) -> Evaluation:
+    """All terms of the objective for placements ``X (B, 6)`` on one IK branch.
+
+    Args:
+        problem: the placement problem.
+        X: full placement vectors (x, y, z, roll, pitch, yaw).
+        branch: IK branch index held along the whole path.
+        samples: where to evaluate (default: the problem's quadrature samples).
+        exact_below: distances the collision scene computes exactly (below it, lower bounds
+            above); -1 means "SD plus a margin", enough for the penalty; None = all exact.
+    """
+    s = problem.samples if samples is None else samples
+    robot = problem.robot
+    settings = problem.settings
+    X = np.atleast_2d(np.asarray(X, dtype=float))
+    q, reachable, residual = joint_trajectory(problem, X, branch, s)
+    B, S = reachable.shape
+    w = s.weights[None, :]
+
+    frames = robot.chain.frames(q)
+    det_j = signed_manipulability(problem, q, frames)
+    floor = 1e-3 * problem.det_ref
+    inv = 1.0 / np.maximum(np.abs(det_j), floor)
+    inv = np.where(reachable, inv, (1.0 + residual / REACH_SCALE_M) / floor)
+    f_m = np.sum(w * inv, axis=-1)
+    f_reach = np.sum(w * residual**2, axis=-1)
+
+    margin = settings.joint_margin
+    viol = limit_violation(q, robot.lower + margin, robot.upper - margin)
+    f_j = np.sum(w * np.where(reachable, np.sum(viol**2, axis=-1), 0.0), axis=-1)
+    true_viol = np.where(reachable, np.max(limit_violation(q, robot.lower, robot.upper), axis=-1), 0.0)
+
+    clearance = None
+    f_ca = np.zeros(B)
+    if problem.scene is not None:
+        sd = problem.safe_distance + settings.clearance_margin
+        cutoff = None if exact_below is None else (sd + 0.02 if exact_below < 0 else exact_below)
+        part_poses = np.broadcast_to(problem.part_poses(X)[:, None], (B, S, 4, 4))
+        table = problem.scene.distances(
+            frames.reshape((B * S,) + frames.shape[2:]), part_poses.reshape(B * S, 4, 4), cutoff
+        )
+        d = table.all_distances().reshape(B, S, -1)
+        deficit = np.maximum(sd - d, 0.0)
+        per_sample = np.where(reachable, np.sum(deficit**2, axis=-1), 0.0)
+        f_ca = np.sum(w * per_sample, axis=-1)
+        clearance = np.min(d, axis=-1)
+
+    f_u = problem.variables.penalty(X)
+    return Evaluation(
+        q=q,
+        reachable=reachable,
+        residual=residual,
+        det_j=det_j,
+        joint_violation=true_viol,
+        clearance=clearance,
+        f_m=f_m,
+        f_j=f_j,
+        f_ca=f_ca,
+        f_u=f_u,
+        f_reach=f_reach,
+    )

@@ -1,0 +1,118 @@
+"""The numeric placement problem: robot, tool, part geometry, path samples, bounds.
+
+This is the engine's edge: :func:`build_problem` turns a validated job (``schemas.Job``) into
+numbers; everything downstream (objective, SUMT, certificate) sees only :class:`Problem`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from engine.path import PathSamples, quadrature_samples
+from engine.placement import PlacementVariables
+from engine.robots.model import RobotModel
+from engine.transforms import Array, inverse, placement_matrix
+
+
+@dataclass(frozen=True)
+class SolverSettings:
+    """Knobs of one solve; defaults are what a job gets when it names none.
+
+    Attributes:
+        seed: seed of every random choice (the solve is deterministic for a given seed).
+        time_limit_s: wall-clock budget of the whole solve, subdivision included.
+        branches: IK branches to search (None = all).
+        certify_step_m, certify_step_rad: resolution of the certificate along the path.
+        subdivide: split the path when no single placement is feasible (end of sec. 7.2).
+        max_subpaths: most pieces a subdivided path may be cut into.
+        joint_margin: rad kept from the joint limits while optimising, so that the exterior
+            penalty's O(1/beta) residual violation still certifies inside the true limits.
+        clearance_margin: m added to the safe distance while optimising, for the same reason.
+    """
+
+    seed: int = 0
+    time_limit_s: float = 60.0
+    branches: tuple[int, ...] | None = None
+    certify_step_m: float = 0.002
+    certify_step_rad: float = float(np.deg2rad(1.0))
+    subdivide: bool = True
+    max_subpaths: int = 8
+    joint_margin: float = 1e-3
+    clearance_margin: float = 5e-4
+
+
+@dataclass(frozen=True)
+class Problem:
+    """Everything one placement search needs, in SI units.
+
+    Attributes:
+        robot: the arm.
+        tcp: ``(4, 4)`` [tool]: the TCP in the flange frame (tool0).
+        frames: ``(K, 4, 4)`` [point(k)]: the path frames in part coordinates.
+        samples: quadrature samples of the path (eq. 10, 16, 20 integrals).
+        variables: free / fixed placement variables and their bounds.
+        scene: collision scene (robot + tool vs part, environment, itself); None = no collision.
+        safe_distance: SD of eq. 21 (m).
+        det_ref: typical |det J| of the robot (m^3), the scale for singularity floors.
+        settings: solver settings.
+        first_frame: index of ``frames[0]`` in the job's path (non-zero for subpaths).
+    """
+
+    robot: RobotModel
+    tcp: Array
+    frames: Array
+    samples: PathSamples
+    variables: PlacementVariables
+    scene: object | None
+    safe_distance: float
+    det_ref: float
+    settings: SolverSettings
+    first_frame: int = 0
+
+    @property
+    def tcp_inverse(self) -> Array:
+        return inverse(self.tcp)
+
+    def part_poses(self, X: Array) -> Array:
+        """[part(Omega)] of eq. 2 for placements ``(B, 6)``: ``(B, 4, 4)``."""
+        return placement_matrix(X)
+
+    def flange_targets(self, X: Array, samples: PathSamples | None = None) -> Array:
+        """[robot(k, r)] = [part][point(k)][D(r)][tool]^-1 (eq. 4, 7) for ``X (B, 6)``: ``(B, S, 4, 4)``."""
+        s = self.samples if samples is None else samples
+        return self.part_poses(X)[:, None] @ s.poses[None] @ self.tcp_inverse
+
+    def subpath(self, first: int, last: int) -> Problem:
+        """The same problem on frames ``first..last`` (inclusive, indices into ``self.frames``)."""
+        frames = self.frames[first : last + 1]
+        per_segment = _per_segment(self.samples)
+        return replace(
+            self,
+            frames=frames,
+            samples=quadrature_samples(frames, per_segment),
+            first_frame=self.first_frame + first,
+        )
+
+
+def _per_segment(samples: PathSamples) -> int:
+    """Quadrature nodes per segment of a sample set built by :func:`quadrature_samples`."""
+    counts = np.bincount(samples.segment)
+    n = int(counts[-1])
+    # With shared ends, segment 0 holds all n nodes and later segments n - 1.
+    return int(counts[0]) if len(counts) > 1 and counts[0] != counts[-1] else n
+
+
+def reference_manipulability(robot: RobotModel, count: int = 512, seed: int = 0) -> float:
+    """Median |det J| (or sqrt det J J^T) over random joint values within limits (m^3).
+
+    Gives the robot's own scale, so thresholds on det J mean the same for a UR3 and a KR 1000.
+    """
+    from engine.kinematics.chain import manipulability_measure
+
+    rng = np.random.default_rng(seed)
+    lo = np.maximum(robot.lower, -np.pi)
+    hi = np.minimum(robot.upper, np.pi)
+    q = rng.uniform(lo, hi, size=(count, robot.n_joints))
+    return float(np.median(manipulability_measure(robot.chain.jacobian(q))))

@@ -1,0 +1,132 @@
+"""One placement solve: SUMT on every IK branch, certify the best, subdivide when none is feasible.
+
+This is what the CLI and the service's workers call (through :func:`engine.solve`).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+from engine.certify import Certificate, certify
+from engine.problem import Problem
+from engine.sumt import BranchOutcome, ProgressCallback, initial_placements, run_branch
+
+CERTIFY_CANDIDATES = 3
+
+
+@dataclass
+class Solution:
+    """The outcome of a solve on one (sub)path.
+
+    Attributes:
+        problem: the problem solved.
+        best: the chosen branch outcome (the certified one if any, else the best by penalty and
+            objective, so an infeasible answer still shows what was tried).
+        certificate: the fine re-check of ``best``.
+        outcomes: every branch's outcome, in branch order.
+        subpaths: the pieces, when the path had to be subdivided.
+        timings: seconds spent in each phase, and the number of objective evaluations.
+    """
+
+    problem: Problem
+    best: BranchOutcome
+    certificate: Certificate
+    outcomes: list[BranchOutcome]
+    subpaths: list[Solution] = field(default_factory=list)
+    timings: dict[str, float] = field(default_factory=dict)
+    certified: dict[int, Certificate] = field(default_factory=dict)
+
+    @property
+    def feasible(self) -> bool:
+        return self.certificate.passed
+
+    @property
+    def status(self) -> str:
+        if self.feasible:
+            return "feasible"
+        if self.subpaths and all(s.feasible for s in self.subpaths):
+            return "subdivided"
+        return "infeasible"
+
+
+def _rank(o: BranchOutcome) -> tuple[bool, float, float]:
+    return (not o.penalty_free, float(o.evaluation.penalty[0]), o.objective)
+
+
+def solve_single(
+    problem: Problem, deadline: float, progress: ProgressCallback | None = None, label: str = ""
+) -> Solution:
+    """SUMT on each branch from its initial location; certify the best few; no subdivision."""
+    t0 = time.monotonic()
+    robot = problem.robot
+    branches = problem.settings.branches or tuple(range(len(robot.ik.branches)))
+    outcomes: list[BranchOutcome] = []
+    for i, b in enumerate(branches):
+        # Leave every remaining branch its share of the time that is left.
+        share = (deadline - time.monotonic()) / (len(branches) - i)
+        start = initial_placements(problem, b, count=1)[0]
+        name = f"{label}branch {b} ({robot.ik.branches[b]})"
+        outcomes.append(run_branch(problem, b, start, time.monotonic() + share, progress, name))
+    t1 = time.monotonic()
+
+    certified: dict[int, Certificate] = {}
+    chosen = None
+    for o in sorted(outcomes, key=_rank)[:CERTIFY_CANDIDATES]:
+        cert = certify(problem, o.X, o.branch)
+        certified[o.branch] = cert
+        if cert.passed:
+            chosen = o
+            break
+    if chosen is None:
+        chosen = min(outcomes, key=_rank)
+    t2 = time.monotonic()
+    return Solution(
+        problem=problem,
+        best=chosen,
+        certificate=certified[chosen.branch],
+        outcomes=outcomes,
+        timings={
+            "optimise_s": t1 - t0,
+            "certify_s": t2 - t1,
+            "evaluations": float(sum(o.evaluations for o in outcomes)),
+        },
+        certified=certified,
+    )
+
+
+def solve_problem(problem: Problem, progress: ProgressCallback | None = None) -> Solution:
+    """Solve, and if no single placement is feasible split the path (end of sec. 7.2).
+
+    The path is halved at its middle frame, recursively, until every piece has a feasible
+    placement or the pieces would exceed ``max_subpaths`` or be a single segment.
+    """
+    settings = problem.settings
+    deadline = time.monotonic() + settings.time_limit_s
+    whole = solve_single(problem, deadline, progress)
+    if whole.feasible or not settings.subdivide or len(problem.frames) < 3:
+        return whole
+
+    pieces: list[Solution] = []
+    pending = [(0, len(problem.frames) - 1)]
+    while pending:
+        first, last = pending.pop(0)
+        sub = problem.subpath(first, last)
+        if first == 0 and last == len(problem.frames) - 1:
+            result = None
+        else:
+            if time.monotonic() >= deadline:
+                break
+            label = f"frames {sub.first_frame}-{sub.first_frame + last - first}: "
+            result = solve_single(sub, deadline, progress, label)
+        if result is not None and result.feasible:
+            pieces.append(result)
+            continue
+        can_split = last - first >= 2 and len(pieces) + len(pending) + 2 <= settings.max_subpaths
+        if can_split:
+            mid = (first + last) // 2
+            pending[:0] = [(first, mid), (mid, last)]
+        elif result is not None:
+            pieces.append(result)
+    whole.subpaths = sorted(pieces, key=lambda s: s.problem.first_frame)
+    return whole

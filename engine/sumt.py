@@ -1,0 +1,247 @@
+"""SUMT: the sequential unconstrained minimisation of eq. 24, from the initial location of sec. 7.2.
+
+For one IK branch (a region of joint space bounded by singularities, in which 1/|det J| is
+well behaved) the search
+
+1. picks an initial location (:func:`initial_placements`): the paper's rule puts the joints that
+   cause no singularity in mid-travel and each singular joint half-way between its singularity
+   and its limit, then solves ``[part] = [robot(q0)][tool][point(mid)]^-1`` so the middle of the
+   path sits at the tool (sec. 7.2); and
+2. minimises ``F = f_m + beta * P`` for ``beta = beta_0, 10 beta_0, 100 beta_0, ...`` (Fiacco and
+   McCormick), each inner minimisation warm-started from the last (:func:`run_branch`).
+
+The inner minimiser is L-BFGS-B, a quasi-Newton method like the paper's Dennis and Schnabel,
+with the user's inequality bounds as box bounds, so they hold exactly at every iterate; eq. 22's
+penalty is still evaluated and stays 0. The gradient is by central differences, all 2n+1
+placements of one gradient evaluated in one vectorised batch.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.optimize import minimize
+
+from engine.objective import Evaluation, evaluate, signed_manipulability
+from engine.problem import Problem
+from engine.transforms import Array, inverse, matrix_to_placement
+
+ProgressCallback = Callable[[str, float, int, float | None], None]
+"""progress(stage, fraction, iteration, best_objective): stage is a short human label."""
+
+FD_STEP = 1e-5
+BETA_GROWTH = 10.0
+MAX_STAGES = 8
+INNER_ITERATIONS = 60
+
+
+class Deadline(Exception):
+    """The solve's time limit was reached inside a minimisation."""
+
+
+@dataclass
+class IterationRecord:
+    """One accepted iterate of the inner minimiser (the data of the paper's Figures 8-11)."""
+
+    branch: int
+    stage: int
+    beta: float
+    iteration: int
+    x: list[float]
+    objective: float
+    manipulability: float
+    penalty: float
+
+
+@dataclass
+class BranchOutcome:
+    """What the SUMT run on one branch ended with.
+
+    ``penalty_free`` says that every penalty was zero at the final iterate on the quadrature
+    samples (with the optimisation margins); the certificate has the last word on feasibility.
+    """
+
+    branch: int
+    X: Array
+    evaluation: Evaluation
+    beta: float
+    stages: int
+    iterations: int
+    evaluations: int
+    penalty_free: bool
+    history: list[IterationRecord] = field(default_factory=list)
+    message: str = ""
+    timed_out: bool = False
+
+    @property
+    def objective(self) -> float:
+        return float(self.evaluation.f_m[0])
+
+
+def paper_initial_joints(problem: Problem) -> list[Array]:
+    """Joint vectors of the paper's rule (sec. 7.2): mid-travel, singular joints half-way.
+
+    A joint with a known singular value s (``RobotModel.singular_joints``) is put half-way
+    between s and the nearer of its limit or the next singularity s +- pi on each side, giving
+    one vector per combination of sides. Ranges over 2 pi are taken within (-pi, pi].
+    """
+    robot = problem.robot
+    lo = np.maximum(robot.lower, -np.pi)
+    hi = np.minimum(robot.upper, np.pi)
+    mid = (lo + hi) / 2.0
+    singular = sorted(robot.singular_joints.items())
+    out = []
+    for signs in np.ndindex(*(2,) * len(singular)):
+        q = mid.copy()
+        for (j, s), side in zip(singular, signs):
+            end = min(robot.upper[j], s + np.pi) if side == 0 else max(robot.lower[j], s - np.pi)
+            q[j] = (s + end) / 2.0
+        out.append(q)
+    return out
+
+
+def initial_placements(problem: Problem, branch: int, count: int = 4) -> Array:
+    """Candidate initial locations ``(count, 6)`` for ``branch``, best first.
+
+    Candidate poses of the flange come from the paper's joint vectors and from a seeded sample
+    of joint space; each pose is solved on ``branch`` (so the candidate lies in that branch's
+    region) and the part is placed so the middle path frame is at the tool (sec. 7.2). The
+    placements are moved into the user's bounds and ranked by the penalised objective at
+    beta = 1e3 relative weight, so a start that buries the part in the robot loses.
+    """
+    robot = problem.robot
+    rng = np.random.default_rng(problem.settings.seed + 7919 * branch)
+    paper = np.array(paper_initial_joints(problem))
+    lo = np.maximum(robot.lower, -np.pi)
+    hi = np.minimum(robot.upper, np.pi)
+    sampled = rng.uniform(lo, hi, size=(48, robot.n_joints))
+    q_all = np.concatenate([paper, sampled])
+    T = robot.chain.forward(q_all)
+    q_b, _ = robot.ik.solve(T, branch)
+    ok = np.all(np.isfinite(q_b), axis=-1)
+    if not np.any(ok):
+        q_b, T = q_all, T
+        ok = np.ones(len(q_all), bool)
+    q_b, T = q_b[ok], T[ok]
+    measure = np.abs(signed_manipulability(problem, q_b))
+    mid = len(problem.frames) // 2
+    point = problem.frames[mid]
+    # [part] = [robot][tool][point(mid)]^-1, eq. 1 solved for the part.
+    part = T @ problem.tcp @ inverse(point)
+    X = problem.variables.clip(matrix_to_placement(part))
+    if problem.variables.fixed.any() or np.isfinite(problem.variables.lower).any():
+        X = problem.variables.clip(X)
+    # Rank: prefer paper candidates, then by the penalised objective of the whole path.
+    ev = evaluate(problem, X, branch)
+    f_m0 = max(float(np.median(ev.f_m)), 1e-12)
+    score = ev.f_m + 1e3 * f_m0 * ev.penalty / max(len(problem.frames) - 1, 1)
+    score = score - 1e-9 * measure  # stable tie-break
+    order = np.argsort(score, kind="stable")
+    return X[order[:count]]
+
+
+def run_branch(
+    problem: Problem,
+    branch: int,
+    start: Array,
+    deadline: float,
+    progress: ProgressCallback | None = None,
+    label: str = "",
+) -> BranchOutcome:
+    """SUMT (eq. 24) on one IK branch from the placement ``start (6,)``.
+
+    Stops when a stage ends with every penalty zero (feasible on the samples, and larger beta
+    would not move the minimiser), after ``MAX_STAGES`` stages, or at ``deadline``
+    (``time.monotonic()`` seconds), returning the best iterate so far.
+    """
+    variables = problem.variables
+    free = variables.free
+    z = variables.reduce(start)
+    ev0 = evaluate(problem, start[None], branch)
+    f_m0 = max(float(ev0.f_m[0]), 1e-12)
+    n_seg = max(len(problem.frames) - 1, 1)
+    # beta_0 makes a penalty of 1e-3 (rad^2 or m^2 per segment) cost as much as f_m itself.
+    beta0 = 1e3 * f_m0 / n_seg
+    history: list[IterationRecord] = []
+    counter = {"evaluations": 1, "iterations": 0}
+    bounds = list(zip(variables.lower[free], variables.upper[free]))
+    bounds = [(None if not np.isfinite(a) else a, None if not np.isfinite(b) else b) for a, b in bounds]
+
+    def batch(zs: Array, beta: float) -> tuple[Array, Evaluation]:
+        if time.monotonic() > deadline:
+            raise Deadline
+        X = variables.expand(zs)
+        ev = evaluate(problem, X, branch)
+        counter["evaluations"] += len(zs)
+        return ev.total(beta) / f_m0, ev
+
+    if len(free) == 0:
+        ev = ev0
+        return BranchOutcome(branch, start.copy(), ev, beta0, 0, 0, 1, bool(ev.penalty[0] == 0.0),
+                             history, "every placement variable is fixed")
+
+    best_z = z.copy()
+    beta = beta0
+    stage = 0
+    timed_out = False
+    message = ""
+    cache: dict[bytes, tuple[float, float, float]] = {}
+    for stage in range(MAX_STAGES):
+        beta = beta0 * BETA_GROWTH**stage
+
+        def fun(zc: Array, beta: float = beta) -> tuple[float, Array]:
+            h = FD_STEP
+            eye = np.eye(len(zc)) * h
+            zs = np.concatenate([zc[None], zc + eye, zc - eye])
+            F, ev = batch(zs, beta)
+            cache[zc.tobytes()] = (float(F[0] * f_m0), float(ev.f_m[0]), float(ev.penalty[0]))
+            g = (F[1 : 1 + len(zc)] - F[1 + len(zc) :]) / (2 * h)
+            return float(F[0]), g
+
+        def callback(intermediate_result: object, stage: int = stage, beta: float = beta) -> None:
+            xk = np.asarray(intermediate_result.x)  # type: ignore[attr-defined]
+            counter["iterations"] += 1
+            F, fm, pen = cache.get(xk.tobytes(), (float("nan"),) * 3)
+            history.append(IterationRecord(branch, stage, beta, counter["iterations"],
+                                           variables.expand(xk).tolist(), F, fm, pen))
+            if progress is not None:
+                progress(label or f"branch {branch}", min(stage / MAX_STAGES, 1.0),
+                         counter["iterations"], F)
+
+        try:
+            res = minimize(fun, z, jac=True, method="L-BFGS-B", bounds=bounds, callback=callback,
+                           options={"maxiter": INNER_ITERATIONS, "ftol": 1e-12, "gtol": 1e-7})
+            z = np.asarray(res.x)
+        except Deadline:
+            timed_out = True
+            message = "time limit reached"
+            if history:
+                z = variables.reduce(np.asarray(history[-1].x))
+            break
+        best_z = z.copy()
+        ev = evaluate(problem, variables.expand(best_z)[None], branch)
+        counter["evaluations"] += 1
+        if ev.penalty[0] == 0.0:
+            message = f"penalties zero after stage {stage} (beta = {beta:.3g})"
+            break
+    else:
+        message = f"penalties still {float(ev.penalty[0]):.3g} after {MAX_STAGES} stages"
+
+    X = variables.expand(best_z)
+    ev = evaluate(problem, X[None], branch)
+    return BranchOutcome(
+        branch=branch,
+        X=X,
+        evaluation=ev,
+        beta=beta,
+        stages=stage + 1,
+        iterations=counter["iterations"],
+        evaluations=counter["evaluations"],
+        penalty_free=bool(ev.penalty[0] == 0.0),
+        history=history,
+        message=message,
+        timed_out=timed_out,
+    )
