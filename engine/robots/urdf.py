@@ -1,0 +1,242 @@
+"""A custom robot from URDF text: the serial chain between two links, limits, capsules, numerical IK.
+
+Choices (DESIGN.md: write them down):
+
+* The URDF is validated with pinocchio (``pin.buildModelFromXML``); the chain between
+  ``base_link`` and ``tip_link`` is read with ``xml.etree`` so that fixed joints fold into the
+  placements of the next revolute joint (or into the flange) exactly.
+* ``revolute`` joints use their ``<limit>``; ``continuous`` joints are revolute with limits
+  +-2 pi (a finite range keeps the limit penalty and the +-2 pi copies well defined); prismatic,
+  planar and floating joints are refused (the engine's chain is revolute only).
+* The optimiser needs a 6 x n Jacobian of full row rank: 6 or 7 joints are required.
+* Collision ``cylinder`` -> capsule along its axis, ``sphere`` -> capsule of zero length,
+  ``box`` -> capsule along its longest edge enclosing it; ``mesh`` elements are skipped and
+  named in the model's ``source``.
+* Untrusted text: size-capped, and DOCTYPE / ENTITY declarations are refused (entity expansion).
+"""
+
+from __future__ import annotations
+
+import xml.etree.ElementTree as ET
+from dataclasses import dataclass
+
+import numpy as np
+import pinocchio as pin
+
+from engine.errors import InvalidJob
+from engine.kinematics.chain import SerialChain
+from engine.kinematics.numerical import NumericalIKSolver
+from engine.robots.catalog import self_collision_pairs
+from engine.robots.model import Capsule, RobotModel
+from engine.robots.pinocchio_model import build_pinocchio_model
+from engine.transforms import Array, homogeneous, rpy_to_matrix
+
+FIELD = "robot.urdf"
+
+
+@dataclass(frozen=True)
+class _Joint:
+    name: str
+    type: str
+    parent: str
+    child: str
+    origin: Array
+    axis: Array
+    lower: float
+    upper: float
+    velocity: float
+
+
+def _floats(text: str | None, n: int, default: tuple[float, ...], where: str) -> Array:
+    if text is None:
+        return np.array(default, dtype=float)
+    try:
+        vals = np.array([float(x) for x in text.split()], dtype=float)
+    except ValueError:
+        raise InvalidJob(FIELD, f"{where}: '{text}' is not {n} numbers") from None
+    if vals.shape != (n,) or not np.all(np.isfinite(vals)):
+        raise InvalidJob(FIELD, f"{where}: '{text}' is not {n} finite numbers")
+    return vals
+
+
+def _origin(el: ET.Element | None, where: str) -> Array:
+    if el is None:
+        return np.eye(4)
+    xyz = _floats(el.get("xyz"), 3, (0.0, 0.0, 0.0), f"{where} origin xyz")
+    rpy = _floats(el.get("rpy"), 3, (0.0, 0.0, 0.0), f"{where} origin rpy")
+    # URDF rpy is fixed-axis roll-pitch-yaw: R = Rz(yaw) Ry(pitch) Rx(roll), as in transforms.
+    return homogeneous(rpy_to_matrix(rpy[0], rpy[1], rpy[2]), xyz)
+
+
+def _parse_joints(root: ET.Element) -> dict[str, _Joint]:
+    """Joints by child link name."""
+    joints: dict[str, _Joint] = {}
+    for el in root.findall("joint"):
+        name = el.get("name", "?")
+        jtype = el.get("type", "")
+        parent = el.find("parent")
+        child = el.find("child")
+        if parent is None or child is None:
+            raise InvalidJob(FIELD, f"joint '{name}' lacks <parent> or <child>")
+        axis = _floats(el.find("axis").get("xyz") if el.find("axis") is not None else None, 3,
+                       (1.0, 0.0, 0.0), f"joint '{name}' axis")
+        norm = np.linalg.norm(axis)
+        if jtype in ("revolute", "continuous") and norm < 1e-12:
+            raise InvalidJob(FIELD, f"joint '{name}' has a zero axis")
+        lim = el.find("limit")
+        if jtype == "continuous":
+            lower, upper = -2 * np.pi, 2 * np.pi
+        elif jtype == "revolute":
+            if lim is None or lim.get("lower") is None or lim.get("upper") is None:
+                raise InvalidJob(FIELD, f"revolute joint '{name}' needs <limit lower=... upper=...>")
+            lower = float(_floats(lim.get("lower"), 1, (0.0,), f"joint '{name}' limit lower")[0])
+            upper = float(_floats(lim.get("upper"), 1, (0.0,), f"joint '{name}' limit upper")[0])
+            if not lower < upper:
+                raise InvalidJob(FIELD, f"joint '{name}': limit lower {lower} is not below upper {upper}")
+        else:
+            lower, upper = 0.0, 0.0
+        velocity = float(_floats(lim.get("velocity") if lim is not None else None, 1, (np.pi,),
+                                 f"joint '{name}' limit velocity")[0])
+        joints[child.get("link", "")] = _Joint(
+            name, jtype, parent.get("link", ""), child.get("link", ""), _origin(el.find("origin"), f"joint '{name}'"),
+            axis / max(norm, 1e-300), lower, upper, velocity if velocity > 0 else np.pi,
+        )
+    return joints
+
+
+def _collision_capsules(link: ET.Element, frame: int, placement: Array, notes: list[str]) -> list[Capsule]:
+    """Capsules of one link's ``<collision>`` primitives, placed by ``placement`` in ``frame``."""
+    out: list[Capsule] = []
+    lname = link.get("name", "?")
+    for k, col in enumerate(link.findall("collision")):
+        geom = col.find("geometry")
+        if geom is None:
+            continue
+        T = placement @ _origin(col.find("origin"), f"link '{lname}' collision")
+        shape = next(iter(geom), None)
+        if shape is None:
+            continue
+        where = f"link '{lname}' {shape.tag}"
+        if shape.tag == "cylinder":
+            r = float(_floats(shape.get("radius"), 1, (0.0,), where + " radius")[0])
+            half = 0.5 * float(_floats(shape.get("length"), 1, (0.0,), where + " length")[0])
+            a, b, radius = np.array([0, 0, -half]), np.array([0, 0, half]), r
+        elif shape.tag == "sphere":
+            a = b = np.zeros(3)
+            radius = float(_floats(shape.get("radius"), 1, (0.0,), where + " radius")[0])
+        elif shape.tag == "box":
+            size = _floats(shape.get("size"), 3, (0.0, 0.0, 0.0), where + " size")
+            axis = int(np.argmax(size))
+            others = np.delete(size, axis)
+            # Radius = half the diagonal of the cross-section; segment = the full long edge.
+            radius = 0.5 * float(np.hypot(*others))
+            a, b = np.zeros(3), np.zeros(3)
+            a[axis], b[axis] = -0.5 * size[axis], 0.5 * size[axis]
+        else:
+            notes.append(f"{lname}/{shape.tag}")
+            continue
+        pa = T[:3, :3] @ a + T[:3, 3]
+        pb = T[:3, :3] @ b + T[:3, 3]
+        out.append(Capsule(frame, pa, pb, radius, f"{lname}_{k}"))
+    return out
+
+
+def load_urdf_robot(
+    urdf_xml: str,
+    base_link: str = "base_link",
+    tip_link: str = "tool0",
+    robot_id: str = "custom",
+    max_bytes: int = 2_000_000,
+) -> RobotModel:
+    """Build a :class:`RobotModel` from URDF text for the chain ``base_link`` -> ``tip_link``.
+
+    Raises:
+        InvalidJob: field ``robot.urdf``, when the text is too large, not XML, not a URDF
+            pinocchio accepts, names a link that does not exist (the message lists the links),
+            has no path between the links, has a prismatic / planar / floating joint on it, or
+            does not have 6 or 7 revolute joints on it.
+    """
+    if len(urdf_xml.encode("utf-8")) > max_bytes:
+        raise InvalidJob(FIELD, f"URDF is {len(urdf_xml.encode('utf-8'))} bytes; at most {max_bytes} allowed")
+    if "<!DOCTYPE" in urdf_xml or "<!ENTITY" in urdf_xml:
+        raise InvalidJob(FIELD, "DOCTYPE / ENTITY declarations are not allowed in a URDF")
+    try:
+        root = ET.fromstring(urdf_xml)
+    except ET.ParseError as exc:
+        raise InvalidJob(FIELD, f"not XML: {exc}") from None
+    if root.tag != "robot":
+        raise InvalidJob(FIELD, f"root element is <{root.tag}>, a URDF needs <robot>")
+    links = {el.get("name", ""): el for el in root.findall("link")}
+    for which, name in (("base_link", base_link), ("tip_link", tip_link)):
+        if name not in links:
+            raise InvalidJob(FIELD, f"{which} '{name}' not found; links are {', '.join(sorted(links))}")
+    try:
+        pin.buildModelFromXML(urdf_xml)
+    except Exception as exc:  # pinocchio raises bare RuntimeError / ValueError with its reason
+        raise InvalidJob(FIELD, f"pinocchio cannot read this URDF: {exc}") from None
+
+    joints = _parse_joints(root)
+    path: list[_Joint] = []
+    link = tip_link
+    while link != base_link:
+        if link not in joints:
+            raise InvalidJob(FIELD, f"no chain from '{base_link}' to '{tip_link}': '{link}' has no parent joint")
+        j = joints[link]
+        path.append(j)
+        link = j.parent
+    path.reverse()
+    bad = [f"{j.name} ({j.type})" for j in path if j.type not in ("revolute", "continuous", "fixed")]
+    if bad:
+        raise InvalidJob(FIELD, f"only revolute, continuous and fixed joints are supported; found {', '.join(bad)}")
+    moving = [j for j in path if j.type != "fixed"]
+    if len(moving) not in (6, 7):
+        raise InvalidJob(
+            FIELD,
+            f"the chain '{base_link}' -> '{tip_link}' has {len(moving)} revolute joints "
+            f"({', '.join(j.name for j in moving) or 'none'}); the optimiser needs a 6 x n Jacobian "
+            "of full rank, so 6 or 7 are required",
+        )
+
+    origins, axes, names = [], [], []
+    lower, upper, velocity = [], [], []
+    pending = np.eye(4)
+    capsules: list[Capsule] = []
+    notes: list[str] = []
+    # Links hang off the last moving joint before them (frame index) at the fixed offset `pending`.
+    capsules += _collision_capsules(links[base_link], 0, np.eye(4), notes)
+    for j in path:
+        if j.type == "fixed":
+            pending = pending @ j.origin
+        else:
+            origins.append(pending @ j.origin)
+            axes.append(j.axis)
+            names.append(j.name)
+            lower.append(j.lower)
+            upper.append(j.upper)
+            velocity.append(j.velocity)
+            pending = np.eye(4)
+        capsules += _collision_capsules(links[j.child], len(origins), pending, notes)
+    chain = SerialChain(origins=np.array(origins), axes=np.array(axes), flange=pending)
+    lo, hi, vel = np.array(lower), np.array(upper), np.array(velocity)
+    pin_model = build_pinocchio_model(chain, lo, hi, vel, names)
+    source = f"URDF robot '{root.get('name', '')}', chain {base_link} -> {tip_link}"
+    if notes:
+        source += f"; collision meshes ignored (no capsule): {', '.join(notes)}"
+    caps = tuple(capsules)
+    pairs = self_collision_pairs(chain, caps, lo, hi) if caps else np.zeros((0, 2), dtype=int)
+    reach = float(sum(np.linalg.norm(o[:3, 3]) for o in origins[1:]) + np.linalg.norm(pending[:3, 3]))
+    return RobotModel(
+        id=robot_id,
+        name=root.get("name", robot_id),
+        chain=chain,
+        lower=lo,
+        upper=hi,
+        velocity=vel,
+        capsules=caps,
+        self_pairs=pairs,
+        ik=NumericalIKSolver(pin_model),
+        singular_joints={},
+        reach=reach,
+        vendor="",
+        source=source,
+    )

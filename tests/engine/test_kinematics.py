@@ -1,0 +1,188 @@
+"""Property tests of the analytic (OPW, UR) and numerical IK solvers on every catalog arm."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from engine.kinematics.numerical import NumericalIKSolver
+from engine.kinematics.opw import OPWParameters, OPWSolver, opw_forward, wrap_to_pi
+from engine.kinematics.ur import URParameters, ur_forward
+from engine.robots.catalog import catalog_entry, load_robot, robot_ids
+from engine.robots.pinocchio_model import build_pinocchio_model
+from engine.transforms import pose_error
+
+N_SAMPLES = 200
+
+
+def _random_q(robot_id: str, n: int = N_SAMPLES, seed: int = 7) -> np.ndarray:
+    m = load_robot(robot_id)
+    return np.random.default_rng(seed).uniform(m.lower, m.upper, size=(n, m.n_joints))
+
+
+@pytest.mark.parametrize("robot_id", robot_ids())
+def test_every_solution_reproduces_the_pose(robot_id: str) -> None:
+    m = load_robot(robot_id)
+    q = _random_q(robot_id)
+    T = m.chain.forward(q)
+    for b in range(len(m.ik.branches)):
+        qb, residual = m.ik.solve(T, b)
+        ok = np.all(np.isfinite(qb), axis=-1)
+        assert np.all(residual[ok] == 0.0)
+        assert np.all(np.abs(qb[ok]) <= np.pi + 1e-15)
+        dp, dr = pose_error(m.chain.forward(qb[ok]), T[ok])
+        assert dp.max(initial=0.0) < 1e-9 and dr.max(initial=0.0) < 1e-9
+
+
+@pytest.mark.parametrize("robot_id", robot_ids())
+def test_q_is_recovered_by_its_branch_and_among_all_solutions(robot_id: str) -> None:
+    m = load_robot(robot_id)
+    q = _random_q(robot_id, n=N_SAMPLES, seed=11)
+    T = m.chain.forward(q)
+    branch = m.ik.branch_of(q)
+    assert np.all(branch >= 0)
+    for b in np.unique(branch):
+        rows = branch == b
+        qb, _ = m.ik.solve(T[rows], int(b))
+        assert np.max(np.abs(wrap_to_pi(qb - q[rows]))) < 1e-7
+    for k in range(0, N_SAMPLES, 4):
+        sols = m.ik.all_solutions(T[k])
+        assert np.all(m.within_limits(sols))
+        assert np.min(np.max(np.abs(sols - q[k]), axis=-1)) < 1e-7
+        dp, dr = pose_error(m.chain.forward(sols), T[k])
+        assert dp.max() < 1e-9 and dr.max() < 1e-9
+
+
+@pytest.mark.parametrize("robot_id", robot_ids())
+def test_branches_are_continuous_along_a_path(robot_id: str) -> None:
+    m = load_robot(robot_id)
+    q0 = 0.5 * (m.lower + m.upper) + 0.3
+    q0 = np.clip(q0, m.lower, m.upper)
+    path = q0 + np.linspace(0.0, 0.2, 50)[:, None] * np.array([1, -1, 1, -1, 1, -1])
+    b = int(m.ik.branch_of(path[:1])[0])
+    qb, _ = m.ik.solve(m.chain.forward(path), b)
+    assert np.max(np.abs(wrap_to_pi(qb - path))) < 1e-8
+
+
+@pytest.mark.parametrize("robot_id", robot_ids())
+def test_residual_zero_inside_and_growing_beyond_reach(robot_id: str) -> None:
+    m = load_robot(robot_id)
+    q = _random_q(robot_id, n=1, seed=3)[0]
+    T = m.chain.forward(q)
+    direction = T[:3, 3] - m.chain.frames(q)[2, :3, 3]
+    direction /= np.linalg.norm(direction)
+    far = np.repeat(T[None], 4, axis=0)
+    far[:, :3, 3] = T[:3, 3] + np.outer([2.0, 2.5, 3.0, 4.0], direction) * m.reach
+    b = int(m.ik.branch_of(q[None])[0])
+    _, r_in = m.ik.solve(T[None], b)
+    assert r_in[0] == 0.0
+    for branch in range(len(m.ik.branches)):
+        q_far, r_far = m.ik.solve(far, branch)
+        assert np.all(np.isnan(q_far)) and np.all(r_far > 0.0)
+        assert np.all(np.diff(r_far) > 0.0)
+
+
+def test_residual_is_continuous_across_the_reach_boundary() -> None:
+    m = load_robot("ur5e")
+    T = m.chain.forward(np.array([0.2, -0.3, 0.001, -0.5, 1.0, 0.0]))  # nearly stretched
+    d = T[:3, 3] - m.chain.frames(np.zeros(6))[2, :3, 3]
+    steps = np.linspace(0.0, 0.05, 51)
+    poses = np.repeat(T[None], steps.size, axis=0)
+    poses[:, :3, 3] += np.outer(steps, d / np.linalg.norm(d))
+    _, r = m.ik.solve(poses, 0)
+    assert r[0] == 0.0 and r[-1] > 0.0
+    assert np.max(np.abs(np.diff(r))) < 2e-3  # no jumps: at most the 1 mm step (with slack)
+
+
+def test_singular_poses_give_finite_solutions_without_warnings() -> None:
+    for robot_id in ("ur5", "kuka_kr6_r900", "abb_irb2400"):
+        m = load_robot(robot_id)
+        q = np.zeros((3, 6))
+        q[1, 4] = m.singular_joints[4]
+        q[2, 2] = m.singular_joints[2]
+        T = m.chain.forward(q)
+        with np.errstate(all="raise"):
+            for b in range(8):
+                qb, _ = m.ik.solve(T, b)
+                ok = np.all(np.isfinite(qb), axis=-1)
+                dp, dr = pose_error(m.chain.forward(qb[ok]), T[ok])
+                assert dp.max(initial=0.0) < 1e-9 and dr.max(initial=0.0) < 1e-7
+
+
+@pytest.mark.parametrize("robot_id", [r for r in robot_ids() if isinstance(catalog_entry(r).params, OPWParameters)])
+def test_opw_chain_equals_opw_closed_form_forward(robot_id: str) -> None:
+    m = load_robot(robot_id)
+    q = _random_q(robot_id, seed=5)
+    assert np.max(np.abs(m.chain.forward(q) - opw_forward(catalog_entry(robot_id).params, q))) < 1e-12
+
+
+@pytest.mark.parametrize("robot_id", [r for r in robot_ids() if isinstance(catalog_entry(r).params, URParameters)])
+def test_ur_chain_equals_dh_forward(robot_id: str) -> None:
+    m = load_robot(robot_id)
+    q = _random_q(robot_id, seed=5)
+    assert np.max(np.abs(m.chain.forward(q) - ur_forward(catalog_entry(robot_id).params, q))) < 1e-12
+
+
+def test_opw_kinematics_published_irb2400_home_pose() -> None:
+    """opw_kinematics' IRB 2400 at q = 0: wrist centre (a1 + c3, 0, c1 + c2 - a2) ahead, flange c4 on."""
+    p = catalog_entry("abb_irb2400").params
+    T = opw_forward(p, np.zeros(6))
+    assert np.allclose(T[:3, 3], [0.100 + 0.755 + 0.085, 0.0, 0.615 + 0.705 + 0.135], atol=1e-12)
+    assert np.allclose(T[:3, 2], [1.0, 0.0, 0.0], atol=1e-12)
+
+
+def test_kuka_opw_matches_ros_industrial_urdf_tool0() -> None:
+    """KR 6 R900 sixx, kuka_experimental's URDF at q = 0: tool0 at (0.98, 0, 0.435), z forward."""
+    T = load_robot("kuka_kr6_r900").chain.forward(np.zeros(6))
+    assert np.allclose(T[:3, 3], [0.98, 0.0, 0.435], atol=1e-12)
+    assert np.allclose(T[:3, :3], [[0, 0, 1], [0, 1, 0], [-1, 0, 0]], atol=1e-12)
+
+
+def test_solver_limits_and_branch_range() -> None:
+    m = load_robot("kuka_kr6_r900")
+    with pytest.raises(ValueError, match="branches are 0..7"):
+        m.ik.solve(np.eye(4)[None], 8)
+    assert isinstance(m.ik, OPWSolver) and len(m.ik.branches) == 8
+    assert len(set(m.ik.branches)) == 8
+
+
+@pytest.mark.parametrize("robot_id", ["ur5e", "kuka_kr6_r900"])
+def test_numerical_ik_converges_and_tracks_a_path(robot_id: str) -> None:
+    m = load_robot(robot_id)
+    model = build_pinocchio_model(m.chain, m.lower, m.upper, m.velocity)
+    ik = NumericalIKSolver(model)
+    q0 = np.clip(0.5 * (m.lower + m.upper) + 0.4, m.lower, m.upper)
+    path = q0 + np.linspace(0.0, 0.3, 30)[:, None] * np.array([1, 1, -1, 1, 1, 1])
+    T = m.chain.forward(path)
+    q, residual = ik.solve(T, 0, seed=q0)
+    assert np.all(np.isfinite(q)) and np.all(residual == 0.0)
+    dp, dr = pose_error(m.chain.forward(q), T)
+    assert dp.max() < 1e-10 and dr.max() < 1e-10
+    sols = ik.all_solutions(T[0])
+    assert len(sols) >= 1
+    dp, dr = pose_error(m.chain.forward(sols), T[0])
+    assert dp.max() < 1e-10 and dr.max() < 1e-10
+    far = T[:2].copy()
+    far[:, :3, 3] *= 5.0
+    q_far, r_far = ik.solve(far, 0)
+    assert np.all(np.isnan(q_far)) and np.all(r_far > 0.0)
+
+
+def test_numerical_ik_seven_joints() -> None:
+    m = load_robot("ur5e")
+    # A 7-joint arm: UR5e with an extra roll joint at the flange.
+    from engine.kinematics.chain import SerialChain
+
+    chain = SerialChain(
+        origins=np.concatenate([m.chain.origins, m.chain.flange[None]]),
+        axes=np.concatenate([m.chain.axes, [[0.0, 0.0, 1.0]]]),
+        flange=np.eye(4),
+    )
+    lower, upper = np.full(7, -2 * np.pi), np.full(7, 2 * np.pi)
+    ik = NumericalIKSolver(build_pinocchio_model(chain, lower, upper, np.full(7, 3.0)))
+    q_true = np.array([0.3, -1.2, 1.0, -0.8, 1.1, 0.4, 0.5])
+    T = chain.forward(q_true)
+    q, residual = ik.solve(T[None], 0, seed=q_true + 0.1)
+    assert residual[0] == 0.0
+    dp, dr = pose_error(chain.forward(q), T[None])
+    assert dp.max() < 1e-10 and dr.max() < 1e-10

@@ -1,0 +1,108 @@
+"""URDF loading: the UR5 written as URDF text must reproduce the catalog UR5; clear errors."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from engine.errors import InvalidJob
+from engine.kinematics.numerical import NumericalIKSolver
+from engine.robots.catalog import load_robot
+from engine.robots.urdf import load_urdf_robot
+from engine.transforms import matrix_to_rpy, pose_error
+
+
+def _origin(T: np.ndarray) -> str:
+    xyz = " ".join(f"{v:.17g}" for v in T[:3, 3])
+    rpy = " ".join(f"{v:.17g}" for v in matrix_to_rpy(T[:3, :3]))
+    return f'<origin xyz="{xyz}" rpy="{rpy}"/>'
+
+
+def ur5_urdf(extra_joint: str = "", joint_type: str = "revolute", n_joints: int = 6) -> str:
+    """The catalog UR5 as URDF, with a fixed mount link before joint 1 and primitive collisions."""
+    m = load_robot("ur5")
+    parts = ['<?xml version="1.0"?>', '<robot name="ur5_test">', '<link name="base_link">',
+             '<collision><geometry><cylinder radius="0.076" length="0.09"/></geometry></collision></link>',
+             '<link name="mount"/>',
+             '<joint name="mount_fixed" type="fixed"><parent link="base_link"/><child link="mount"/>'
+             '<origin xyz="0 0 0" rpy="0 0 0"/></joint>']
+    parent = "mount"
+    for i in range(n_joints):
+        child = f"link_{i + 1}"
+        geom = {1: '<box size="0.1 0.12 0.4"/>', 2: '<sphere radius="0.05"/>',
+                3: '<mesh filename="package://x/link.stl"/>'}.get(i, '<cylinder radius="0.04" length="0.1"/>')
+        parts.append(f'<link name="{child}"><collision><geometry>{geom}</geometry></collision></link>')
+        jtype = joint_type if i == 1 else "revolute"
+        lim = "" if jtype == "continuous" else (
+            f'<limit lower="{float(m.lower[i])!r}" upper="{float(m.upper[i])!r}" effort="1" '
+            f'velocity="{float(m.velocity[i])!r}"/>')
+        parts.append(f'<joint name="joint_{i + 1}" type="{jtype}"><parent link="{parent}"/>'
+                     f'<child link="{child}"/>{_origin(m.chain.origins[i])}<axis xyz="0 0 1"/>{lim}</joint>')
+        parent = child
+    parts.append('<link name="tool0"/>')
+    parts.append(f'<joint name="flange" type="fixed"><parent link="{parent}"/><child link="tool0"/>'
+                 f'{_origin(m.chain.flange)}</joint>')
+    parts.append(extra_joint)
+    parts.append("</robot>")
+    return "\n".join(parts)
+
+
+def test_urdf_ur5_forward_matches_catalog() -> None:
+    robot = load_urdf_robot(ur5_urdf(), robot_id="my_ur5")
+    ur5 = load_robot("ur5")
+    q = np.random.default_rng(4).uniform(ur5.lower, ur5.upper, size=(200, 6))
+    assert np.max(np.abs(robot.chain.forward(q) - ur5.chain.forward(q))) < 1e-12
+    assert np.allclose(robot.lower, ur5.lower) and np.allclose(robot.upper, ur5.upper)
+    assert np.allclose(robot.velocity, ur5.velocity)
+    assert robot.id == "my_ur5" and isinstance(robot.ik, NumericalIKSolver)
+    assert "link_4/mesh" in robot.source
+
+
+def test_urdf_capsules_from_primitives() -> None:
+    robot = load_urdf_robot(ur5_urdf())
+    base = next(c for c in robot.capsules if c.name.startswith("base_link"))
+    assert base.frame == 0 and base.radius == pytest.approx(0.076)
+    assert np.allclose(base.p0, [0, 0, -0.045]) and np.allclose(base.p1, [0, 0, 0.045])
+    box = next(c for c in robot.capsules if c.name.startswith("link_2"))
+    assert box.frame == 2 and box.radius == pytest.approx(0.5 * np.hypot(0.1, 0.12))
+    assert np.linalg.norm(box.p1 - box.p0) == pytest.approx(0.4)
+    sphere = next(c for c in robot.capsules if c.name.startswith("link_3"))
+    assert sphere.radius == pytest.approx(0.05) and np.allclose(sphere.p0, sphere.p1)
+    assert not any(c.name.startswith("link_4") for c in robot.capsules)  # mesh skipped
+    for i, j in robot.self_pairs:
+        assert abs(robot.capsules[i].frame - robot.capsules[j].frame) >= 2
+
+
+def test_urdf_numerical_ik_solves_catalog_poses() -> None:
+    robot = load_urdf_robot(ur5_urdf())
+    ur5 = load_robot("ur5")
+    q0 = np.array([0.2, -1.0, 1.2, -1.5, -1.4, 0.3])
+    path = q0 + np.linspace(0, 0.2, 10)[:, None]
+    T = ur5.chain.forward(path)
+    q, residual = robot.ik.solve(T, 0, seed=q0)
+    assert np.all(residual == 0.0)
+    dp, dr = pose_error(ur5.chain.forward(q), T)
+    assert dp.max() < 1e-10 and dr.max() < 1e-10
+
+
+def test_continuous_joint_gets_two_pi_limits() -> None:
+    robot = load_urdf_robot(ur5_urdf(joint_type="continuous"))
+    assert robot.lower[1] == pytest.approx(-2 * np.pi) and robot.upper[1] == pytest.approx(2 * np.pi)
+
+
+def test_errors_name_the_problem() -> None:
+    with pytest.raises(InvalidJob, match="not XML") as err:
+        load_urdf_robot("<robot><link")
+    assert err.value.field == "robot.urdf"
+    with pytest.raises(InvalidJob, match=r"tip_link 'flange' not found; links are .*link_1.*tool0"):
+        load_urdf_robot(ur5_urdf(), tip_link="flange")
+    with pytest.raises(InvalidJob, match="6 or 7 are required"):
+        load_urdf_robot(ur5_urdf(), tip_link="link_3")
+    with pytest.raises(InvalidJob, match="prismatic"):
+        load_urdf_robot(ur5_urdf(joint_type="prismatic"))
+    with pytest.raises(InvalidJob, match="at most 100 allowed"):
+        load_urdf_robot(ur5_urdf(), max_bytes=100)
+    with pytest.raises(InvalidJob, match="ENTITY"):
+        load_urdf_robot('<!DOCTYPE r [<!ENTITY a "b">]><robot name="x"/>')
+    with pytest.raises(InvalidJob, match="no chain"):
+        load_urdf_robot(ur5_urdf(), base_link="link_2", tip_link="link_1")
