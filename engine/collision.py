@@ -1,0 +1,851 @@
+"""Minimum distances between the moving robot and the part, the cell and itself (sec. 4, 6.3, 7.1.2).
+
+The paper measures collision by minimum distances (eq. 12): between the links (tool included) and
+the part (eq. 18), between links and other objects of the workspace, and between non-adjacent
+links (eq. 19). Those distances feed the safe-distance penalty of eq. 20-21, which only cares about
+pairs closer than the safe distance SD; everything farther contributes nothing. Sec. 4 therefore
+checks cheap bounding spheres first (eq. 13, 14) and runs the exact query only where the spheres
+say a pair might be close. This module does the same, batched over path samples:
+
+* Moving shapes are capsules (segment + radius, the robot's links; a sphere is a capsule with
+  ``p0 == p1``) or boxes (tool bodies), each attached to one frame of
+  :meth:`engine.kinematics.chain.SerialChain.frames`.
+* Obstacles are the part (a box, or a triangle mesh placed at a per-sample pose) and fixed
+  environment boxes in the robot base frame.
+* Prefilter, vectorised in numpy over samples x shapes x obstacles, in two stages. First the
+  paper's test: the shape's bounding sphere against the obstacle's oriented box (eq. 14; the
+  part's bounding box for a mesh part; sphere against sphere, eq. 13, for self pairs). Survivors
+  are then covered by ``K`` probe spheres (several small spheres per shape, so the bound is tight
+  for long links) and tested the same way. Signed point-box distance is 1-Lipschitz, so either
+  bound is a lower bound of the shape-obstacle distance. A pair whose bound is ``>= exact_below``
+  is not sent to coal; the bound is reported instead.
+* Exact: capsule-capsule self pairs in closed form (numpy, every pair, every sample); every other
+  pair by coal's signed distance (GJK/EPA), with reused geometries, requests and transforms.
+
+Sign convention everywhere: positive = clearance (metres), negative = penetration. For convex
+pairs that go through coal the negative value is coal's translational penetration depth (EPA);
+for capsule-capsule it is the distance of the two segments minus both radii (the overlap of the
+swept spheres along their closest points), which is continuous through contact. Non-convex
+meshes: see :class:`PartGeometry`.
+
+Reported values obey one rule: a value below the threshold ``min(exact_below, cutoff)`` is the
+exact distance; a value at or above it is a lower bound (``threshold <= reported <= true``).
+
+Pitfall found here (coal 3.0): a ``DistanceResult`` must be ``clear()``-ed before each query;
+BVH traversal prunes against the ``min_distance`` already in the result, so a reused result
+silently returns the previous pair's distance.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any, Literal, Protocol
+
+import coal
+import numpy as np
+from scipy.spatial import ConvexHull, QhullError
+
+from engine.robots.model import Capsule
+from engine.transforms import Array, inverse
+
+#: Probe spheres per moving shape in the second prefilter stage: a capsule of length L is
+#: covered by spheres of radius r + L / (2 K) instead of one of radius r + L / 2.
+PROBES_PER_SHAPE = 4
+
+# Points x triangles per chunk of the winding-number inside test (memory, not speed).
+_WINDING_CHUNK = 2_000_000
+
+
+class TriangleMeshLike(Protocol):
+    """What this module needs of :class:`engine.mesh.TriangleMesh`: ``vertices (V, 3)`` in metres
+    and ``faces (F, 3)`` vertex indices, outward-oriented (counter-clockwise seen from outside)."""
+
+    vertices: Array
+    faces: Any
+
+
+# --------------------------------------------------------------------------------------------
+# Shapes
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class MovingShape:
+    """A collision shape carried by one frame of the robot (a link, the flange or the tool).
+
+    Build with :meth:`capsule`, :meth:`sphere`, :meth:`box` or :meth:`from_capsule`.
+
+    Attributes:
+        frame: index into the frames array of :meth:`SerialChain.frames` (0 base, 1..n links,
+            n + 1 tool0).
+        name: shown in diagnoses ("forearm", "tool:torch").
+        kind: "capsule" or "box".
+        p0, p1: capsule segment in the frame's coordinates (m); equal for a sphere.
+        radius: capsule radius (m).
+        size: box edge lengths (m), box only.
+        pose: box centre pose in the frame's coordinates ``(4, 4)``, box only.
+        is_tool: True for tool shapes. The paper (sec. 7.1.2) exempts "the end of the tool which is
+            required to follow the path" from the safe distance: model tool shapes short of the
+            tip that touches the seam, or treat ``is_tool`` columns with their own safe distance.
+    """
+
+    frame: int
+    name: str
+    kind: Literal["capsule", "box"]
+    p0: Array = field(default_factory=lambda: np.zeros(3))
+    p1: Array = field(default_factory=lambda: np.zeros(3))
+    radius: float = 0.0
+    size: Array = field(default_factory=lambda: np.zeros(3))
+    pose: Array = field(default_factory=lambda: np.eye(4))
+    is_tool: bool = False
+
+    @classmethod
+    def capsule(
+        cls, frame: int, p0: Array, p1: Array, radius: float, name: str, is_tool: bool = False
+    ) -> MovingShape:
+        """Segment ``p0 -> p1`` grown by ``radius``, in the coordinates of ``frame``."""
+        if radius < 0:
+            raise ValueError(f"capsule '{name}': radius must be >= 0, got {radius}")
+        return cls(
+            frame=frame,
+            name=name,
+            kind="capsule",
+            p0=np.asarray(p0, dtype=float).reshape(3),
+            p1=np.asarray(p1, dtype=float).reshape(3),
+            radius=float(radius),
+            is_tool=is_tool,
+        )
+
+    @classmethod
+    def sphere(
+        cls, frame: int, center: Array, radius: float, name: str, is_tool: bool = False
+    ) -> MovingShape:
+        """A sphere: a capsule whose segment is a point."""
+        return cls.capsule(frame, center, center, radius, name, is_tool)
+
+    @classmethod
+    def box(
+        cls, frame: int, size: Array, pose: Array | None, name: str, is_tool: bool = False
+    ) -> MovingShape:
+        """A box of edge lengths ``size`` centred at ``pose`` (``None`` = frame origin)."""
+        size = np.asarray(size, dtype=float).reshape(3)
+        if np.any(size <= 0):
+            raise ValueError(f"box '{name}': size must be > 0, got {size.tolist()}")
+        pose = np.eye(4) if pose is None else np.asarray(pose, dtype=float).reshape(4, 4)
+        return cls(frame=frame, name=name, kind="box", size=size, pose=pose, is_tool=is_tool)
+
+    @classmethod
+    def from_capsule(cls, capsule: Capsule, is_tool: bool = False) -> MovingShape:
+        """Wrap a robot model :class:`~engine.robots.model.Capsule`."""
+        name = capsule.name or f"capsule@frame{capsule.frame}"
+        return cls.capsule(capsule.frame, capsule.p0, capsule.p1, capsule.radius, name, is_tool)
+
+
+@dataclass(frozen=True)
+class FixedBox:
+    """An environment box fixed in the robot base frame (table, fence, fixture).
+
+    Attributes:
+        size: edge lengths (m).
+        pose: centre pose in the robot base frame ``(4, 4)``.
+        name: shown in diagnoses ("env:table").
+    """
+
+    size: Array
+    pose: Array
+    name: str = "environment"
+
+
+def _hull_to_coal(points: Array, simplices: Array) -> coal.Convex:
+    # coal 3.0 here is built without qhull, so scipy computes the hull and coal gets the facets.
+    used = np.unique(simplices)
+    remap = np.full(points.shape[0], -1, dtype=np.int64)
+    remap[used] = np.arange(used.size)
+    verts = coal.StdVec_Vec3s()
+    for p in points[used]:
+        verts.append(np.asarray(p, dtype=float))
+    tris = coal.StdVec_Triangle()
+    for a, b, c in remap[simplices]:
+        tris.append(coal.Triangle(int(a), int(b), int(c)))
+    return coal.Convex(verts, tris)
+
+
+def _mesh_is_closed(faces: Array) -> bool:
+    # Every undirected edge shared by exactly two faces: the fallback when the mesh type offers no
+    # is_closed() of its own.
+    e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
+    e = np.sort(e, axis=1)
+    _, counts = np.unique(e, axis=0, return_counts=True)
+    return bool(np.all(counts == 2))
+
+
+def winding_number(points: Array, triangles: Array) -> Array:
+    """Generalised winding number of ``points (Q, 3)`` w.r.t. ``triangles (F, 3, 3)``.
+
+    Sum of the solid angles the triangles subtend, over 4 pi (van Oosterom & Strackee's formula
+    for the solid angle; Jacobson et al. 2013). About +1 inside a closed outward-oriented mesh and
+    0 outside; robust to small holes, unlike ray parity, which also needs no ray-edge special
+    cases. Vectorised over points x triangles.
+
+    Returns:
+        ``(Q,)`` winding numbers.
+    """
+    points = np.asarray(points, dtype=float).reshape(-1, 3)
+    out = np.zeros(points.shape[0])
+    chunk = max(1, _WINDING_CHUNK // max(1, triangles.shape[0]))
+    for s in range(0, points.shape[0], chunk):
+        p = points[s : s + chunk, None, None, :]
+        d = triangles[None, :, :, :] - p  # (Q, F, 3, 3)
+        a, b, c = d[:, :, 0], d[:, :, 1], d[:, :, 2]
+        la, lb, lc = (np.linalg.norm(x, axis=-1) for x in (a, b, c))
+        num = np.einsum("qfi,qfi->qf", a, np.cross(b, c))
+        den = (
+            la * lb * lc
+            + np.einsum("qfi,qfi->qf", a, b) * lc
+            + np.einsum("qfi,qfi->qf", b, c) * la
+            + np.einsum("qfi,qfi->qf", c, a) * lb
+        )
+        out[s : s + chunk] = np.sum(np.arctan2(num, den), axis=1) / (2.0 * np.pi)
+    return out
+
+
+@dataclass
+class PartGeometry:
+    """The part as a solid, in part coordinates (metres); placed per sample by the part pose.
+
+    Build with :meth:`from_mesh` or :meth:`from_box`. ``kind`` says how distances are computed:
+
+    * "box": coal box, exact signed distance (penetration = EPA depth).
+    * "convex": closed mesh whose convex hull has its volume (relative 1e-6): the hull *is* the
+      solid, exact signed distance against the hull.
+    * "solid": closed non-convex mesh. The hull distance is a lower bound (the solid lies inside
+      its hull) and ends the query when it is >= the threshold, or when it is > 0 the BVH surface
+      distance is exact (outside the hull is outside the solid). Otherwise the BVH gives the
+      surface distance ``d_s`` and, where the shape does not touch the surface (``d_s > 0``), a
+      winding-number test of one point of the shape tells inside from outside. Inside, the reading
+      is ``-(d_s + 2 * t)``, ``t`` the shape's half thickness (capsule radius, a box's smallest
+      half edge): the gap to the surface plus the shape's own width, i.e. how far it must at least
+      travel to get out; for a sphere that is exactly the penetration depth. A shape that crosses
+      the surface (``d_s <= 0``) reads coal's per-triangle EPA depth, which is small (bounded by
+      the shape's size): negative, but not a full penetration depth.
+    * "surface": open mesh (not closed): there is no inside, the BVH surface distance is reported
+      (>= 0 outside contact, coal's per-triangle depth when crossing a triangle).
+
+    Attributes:
+        name: shown in diagnoses.
+        kind: see above.
+        box_half: ``(3,)`` half extents of the part's box ("box") or of its bounding box (meshes),
+            used by the prefilter.
+        box_pose: ``(4, 4)`` pose of that box in part coordinates.
+        sphere_center, sphere_radius: a bounding sphere in part coordinates (eq. 13).
+        triangles: ``(F, 3, 3)`` triangle corners, meshes only (inside test).
+        volume: solid volume (m^3), NaN for open meshes.
+    """
+
+    name: str
+    kind: Literal["box", "convex", "solid", "surface"]
+    box_half: Array
+    box_pose: Array
+    sphere_center: Array
+    sphere_radius: float
+    hull: Any = None  # coal.Box or coal.Convex: the exact shape for "box"/"convex", bound else
+    bvh: Any = None  # coal.BVHModelOBBRSS for "solid"/"surface"
+    triangles: Array | None = None
+    volume: float = math.nan
+
+    @classmethod
+    def from_box(cls, size: Array, pose: Array | None = None, name: str = "part") -> PartGeometry:
+        """A box part of edge lengths ``size`` centred at ``pose`` in part coordinates."""
+        size = np.asarray(size, dtype=float).reshape(3)
+        if np.any(size <= 0):
+            raise ValueError(f"part box: size must be > 0, got {size.tolist()}")
+        pose = np.eye(4) if pose is None else np.asarray(pose, dtype=float).reshape(4, 4)
+        return cls(
+            name=name,
+            kind="box",
+            box_half=size / 2.0,
+            box_pose=pose,
+            sphere_center=pose[:3, 3].copy(),
+            sphere_radius=float(np.linalg.norm(size) / 2.0),
+            hull=coal.Box(*size),
+            volume=float(np.prod(size)),
+        )
+
+    @classmethod
+    def from_mesh(cls, mesh: TriangleMeshLike, name: str = "part") -> PartGeometry:
+        """Build BVH, convex hull, bounding box and sphere of a triangle mesh; classify it.
+
+        Raises:
+            ValueError: empty mesh or face indices out of range.
+        """
+        V = np.asarray(mesh.vertices, dtype=float).reshape(-1, 3)
+        Fc = np.asarray(mesh.faces, dtype=np.int64).reshape(-1, 3)
+        if Fc.shape[0] == 0 or V.shape[0] < 3:
+            raise ValueError(f"part mesh '{name}': needs at least one triangle")
+        if Fc.min() < 0 or Fc.max() >= V.shape[0]:
+            raise ValueError(f"part mesh '{name}': face index out of range 0..{V.shape[0] - 1}")
+        is_closed_fn = getattr(mesh, "is_closed", None)
+        closed = bool(is_closed_fn()) if callable(is_closed_fn) else _mesh_is_closed(Fc)
+
+        lo, hi = V.min(axis=0), V.max(axis=0)
+        center = (lo + hi) / 2.0
+        # A flat part still needs a box with some thickness for the prefilter's point-box test.
+        half = np.maximum((hi - lo) / 2.0, 1e-9)
+        box_pose = np.eye(4)
+        box_pose[:3, 3] = center
+        radius = float(np.max(np.linalg.norm(V - center, axis=1)))
+
+        tri = V[Fc]
+        try:
+            ch = ConvexHull(V)
+            hull = _hull_to_coal(V, ch.simplices.astype(np.int64))
+            hull_volume = float(ch.volume)
+        except (QhullError, ValueError):
+            hull, hull_volume = None, math.nan  # planar or degenerate: no hull prefilter
+
+        volume = math.nan
+        if closed:
+            volume = float(
+                abs(np.einsum("fi,fi->f", tri[:, 0], np.cross(tri[:, 1], tri[:, 2])).sum()) / 6.0
+            )
+        convex = closed and hull is not None and abs(hull_volume - volume) <= 1e-6 * hull_volume
+        bvh = None
+        if not convex:
+            bvh = coal.BVHModelOBBRSS()
+            bvh.beginModel(int(Fc.shape[0]), int(V.shape[0]))
+            bvh.addVertices(np.ascontiguousarray(V))
+            bvh.addTriangles(np.ascontiguousarray(Fc))
+            bvh.endModel()
+        return cls(
+            name=name,
+            kind="convex" if convex else ("solid" if closed else "surface"),
+            box_half=half,
+            box_pose=box_pose,
+            sphere_center=center,
+            sphere_radius=radius,
+            hull=hull,
+            bvh=bvh,
+            triangles=tri,
+            volume=volume,
+        )
+
+    def contains(self, points: Array) -> Array:
+        """Boolean ``(Q,)``: points (part coordinates) inside the solid (closed meshes, boxes)."""
+        points = np.asarray(points, dtype=float).reshape(-1, 3)
+        if self.kind == "box":
+            local = (points - self.box_pose[:3, 3]) @ self.box_pose[:3, :3]
+            return np.all(np.abs(local) <= self.box_half, axis=1)
+        if self.kind == "surface" or self.triangles is None:
+            return np.zeros(points.shape[0], dtype=bool)
+        # |w| so that an inward-oriented closed mesh still works.
+        return np.abs(winding_number(points, self.triangles)) > 0.5
+
+
+# --------------------------------------------------------------------------------------------
+# Results
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class ClearanceTable:
+    """Signed minimum distances per sample (metres; negative = penetration), eq. 18-19.
+
+    A value below ``threshold`` is exact; a value at or above it is a lower bound of the true
+    distance (``threshold <= value <= true``). ``threshold`` is ``min(exact_below, cutoff)``
+    (``inf`` when everything was computed exactly). Missing obstacles read ``+inf``.
+
+    Attributes:
+        shape_names: ``(M,)`` names of the moving shapes (columns of ``part``/``environment``).
+        tool_mask: ``(M,)`` True for tool shapes.
+        part_name: name of the part ("" if none).
+        environment_names: names of the environment boxes.
+        self_pairs: ``(P, 2)`` shape indices of the self pairs (columns of ``self_distance``).
+        part: ``(N, M)`` shape vs part (eq. 18).
+        environment: ``(N, M)`` shape vs the nearest environment box.
+        environment_index: ``(N, M)`` which box that is (-1 without boxes).
+        self_distance: ``(N, P)`` between the shapes of each self pair (eq. 19).
+        minimum: ``(N,)`` the smallest of all the above per sample.
+        threshold: see above.
+    """
+
+    shape_names: tuple[str, ...]
+    tool_mask: Array
+    part_name: str
+    environment_names: tuple[str, ...]
+    self_pairs: Array
+    part: Array
+    environment: Array
+    environment_index: Array
+    self_distance: Array
+    minimum: Array
+    threshold: float
+
+    def closest_index(self) -> Array:
+        """``(N,)`` column of the closest pair in ``[part | environment | self_distance]``."""
+        return np.argmin(
+            np.concatenate([self.part, self.environment, self.self_distance], axis=1), axis=1
+        )
+
+    def closest_pair(self, sample: int) -> tuple[str, str]:
+        """Names of the two objects of the closest pair of one sample."""
+        M = len(self.shape_names)
+        j = int(self.closest_index()[sample])
+        if j < M:
+            return self.shape_names[j], self.part_name
+        if j < 2 * M:
+            e = int(self.environment_index[sample, j - M])
+            return self.shape_names[j - M], self.environment_names[e] if e >= 0 else ""
+        a, b = self.self_pairs[j - 2 * M]
+        return self.shape_names[int(a)], self.shape_names[int(b)]
+
+    def closest_names(self) -> list[str]:
+        """Per sample "shape | obstacle" of the closest pair (for diagnoses, not the hot loop)."""
+        return [" | ".join(self.closest_pair(i)) for i in range(self.minimum.shape[0])]
+
+
+# --------------------------------------------------------------------------------------------
+# Scene
+# --------------------------------------------------------------------------------------------
+
+
+def _frame_of_axis(p0: Array, p1: Array) -> tuple[Array, float]:
+    """Pose whose z axis runs along ``p0 -> p1``, origin at the midpoint (coal's capsule frame)."""
+    T = np.eye(4)
+    T[:3, 3] = (p0 + p1) / 2.0
+    d = p1 - p0
+    L = float(np.linalg.norm(d))
+    if L > 1e-12:
+        z = d / L
+        helper = np.array([1.0, 0.0, 0.0]) if abs(z[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+        x = np.cross(helper, z)
+        x /= np.linalg.norm(x)
+        T[:3, :3] = np.column_stack([x, np.cross(z, x), z])
+    return T, L
+
+
+def _point_box_signed(local: Array, half: Array) -> Array:
+    """Signed distance of points (box coordinates) to a centred box (eq. 14 without the radius)."""
+    q = np.abs(local) - half
+    outside = np.sqrt(np.sum(np.maximum(q, 0.0) ** 2, axis=-1))
+    return outside + np.minimum(np.max(q, axis=-1), 0.0)
+
+
+def segment_distance(a0: Array, a1: Array, b0: Array, b1: Array) -> Array:
+    """Distance between segments ``a0-a1`` and ``b0-b1`` (``(..., 3)`` each), vectorised.
+
+    The clamped closed form (Ericson, Real-Time Collision Detection, 5.1.9): minimise
+    ``|a0 + s da - b0 - t db|`` over the unit square, clamping s, recomputing t, and clamping t
+    with s recomputed. Degenerate segments (points) and parallel ones are handled. Capsule
+    distance (eq. 13 generalised from spheres to swept spheres) is this minus both radii.
+
+    Returns:
+        ``(...)`` distances (>= 0).
+    """
+    da, db = a1 - a0, b1 - b0
+    return _segment_distance(
+        a0 - b0, da, db, np.einsum("...i,...i->...", da, da), np.einsum("...i,...i->...", db, db)
+    )
+
+
+def _segment_distance(r: Array, da: Array, db: Array, a: Array, e: Array) -> Array:
+    """:func:`segment_distance` from ``r = a0 - b0``, the directions and their squared lengths."""
+    b = np.einsum("...i,...i->...", da, db)
+    c = np.einsum("...i,...i->...", da, r)
+    f = np.einsum("...i,...i->...", db, r)
+    eps = 1e-18
+    a_safe = np.where(a > eps, a, 1.0)
+    e_safe = np.where(e > eps, e, 1.0)
+    denom = a * e - b * b
+    # Parallel (denom ~ 0) or point segments: any s is optimal; take 0 and let the clamps fix it.
+    ok = denom > 1e-12 * a * e
+    s = np.where(ok, (b * f - c * e) / np.where(ok, denom, 1.0), 0.0)
+    s = np.minimum(np.maximum(s, 0.0), 1.0)
+    t = (b * s + f) / e_safe
+    tc = np.minimum(np.maximum(t, 0.0), 1.0)
+    # Where t had to be clamped, s is re-minimised for the clamped t (0 for a point segment).
+    s2 = np.minimum(np.maximum((b * tc - c) / a_safe, 0.0), 1.0)
+    s = np.where(t != tc, s2, s)
+    d = r + s[..., None] * da - tc[..., None] * db
+    return np.sqrt(np.einsum("...i,...i->...", d, d))
+
+
+@dataclass(frozen=True)
+class _ShapeAxes:
+    """World axes of all shapes for one batch: probe k of shape m in sample n is at
+    ``w0[n, m] + ks[k] * d[n, m]`` with radius ``probe_r[m]`` (the shape is inside their union)."""
+
+    w0: Array  # (N, M, 3)
+    d: Array  # (N, M, 3)
+    ks: Array  # (K,)
+    probe_r: Array  # (M,)
+
+    def probes(self, n: Array, m: Array) -> Array:
+        """Probe centres ``(S, K, 3)`` of the (sample, shape) pairs ``n, m``."""
+        return self.w0[n, m][:, None, :] + self.ks[:, None] * self.d[n, m][:, None, :]
+
+    def box_bound(self, n: Array, m: Array, R: Array, t: Array, half: Array) -> Array:
+        """Lower bound ``(S,)`` of shape-to-box distances: eq. 14 on each probe, minimum.
+
+        The signed point-box distance is 1-Lipschitz, so no point of a probe sphere is closer to
+        the box than its centre's distance minus its radius, and the shape lies in the spheres.
+        """
+        local = np.matmul(self.probes(n, m) - t[:, None, :], R)  # (S, K, 3) in box frames
+        return np.min(_point_box_signed(local, half[:, None, :]), axis=1) - self.probe_r[m]
+
+
+class CollisionScene:
+    """Robot shapes, part and environment, ready for batched distance queries (eq. 18-19).
+
+    Geometry (coal objects, probe spheres, per-pair distance functors) is built once here; each
+    :meth:`distances` call only moves it.
+
+    Args:
+        moving: the robot's shapes, tool shapes included.
+        self_pairs: ``(P, 2)`` indices into ``moving`` checked against each other (non-adjacent
+            links, links vs tool).
+        part: the part, or None.
+        environment: fixed boxes in the robot base frame.
+        cutoff: distances are reported as ``min(d, cutoff)``: a value equal to ``cutoff`` means
+            "at least cutoff". Pairs whose lower bound reaches it skip the exact query even when
+            ``exact_below`` is None. ``inf`` (default) keeps every distance.
+
+    Raises:
+        ValueError: a self pair indexes no shape or pairs a shape with itself.
+    """
+
+    def __init__(
+        self,
+        moving: Sequence[MovingShape],
+        self_pairs: Array | Sequence[Sequence[int]] = (),
+        part: PartGeometry | None = None,
+        environment: Sequence[FixedBox] = (),
+        cutoff: float = math.inf,
+    ) -> None:
+        self.moving = tuple(moving)
+        self.part = part
+        self.environment = tuple(environment)
+        self.cutoff = float(cutoff)
+        M = len(self.moving)
+        pairs = np.asarray(self_pairs, dtype=np.int64).reshape(-1, 2)
+        if pairs.size and (
+            pairs.min() < 0 or pairs.max() >= M or np.any(pairs[:, 0] == pairs[:, 1])
+        ):
+            raise ValueError(f"self_pairs must index two different shapes among 0..{M - 1}")
+        self.self_pairs = pairs
+
+        self._frame = np.array([s.frame for s in self.moving], dtype=np.int64)
+        self._tool = np.array([s.is_tool for s in self.moving], dtype=bool)
+        K = PROBES_PER_SHAPE
+        self._geom_pose = np.empty((M, 4, 4))  # coal frame of each shape in its robot frame
+        # Every shape's probe centres lie on one segment (its "axis", frame coordinates): the
+        # capsule's own segment, the long centre line of a box.
+        self._axis = np.empty((M, 2, 3))
+        self._probe_r = np.empty(M)
+        self._thick = np.empty(M)
+        self._bs_r = np.empty(M)
+        self._geoms: list[Any] = []
+        ks = (np.arange(K) + 0.5) / K
+        for i, s in enumerate(self.moving):
+            if s.kind == "capsule":
+                T, L = _frame_of_axis(s.p0, s.p1)
+                # coal.Capsule(radius, lz) takes the full length and stores halfLength = lz / 2.
+                self._geoms.append(
+                    coal.Capsule(s.radius, L) if L > 1e-12 else coal.Sphere(s.radius)
+                )
+                self._axis[i] = [s.p0, s.p1]
+                self._probe_r[i] = s.radius + L / (2 * K)
+                self._thick[i] = s.radius
+                self._bs_r[i] = s.radius + L / 2.0
+            else:
+                T = s.pose
+                self._geoms.append(coal.Box(*s.size))
+                # Cut the box into K slabs along its longest edge; each slab's bounding sphere
+                # is one probe.
+                ax = int(np.argmax(s.size))
+                sub = s.size.copy()
+                sub[ax] /= K
+                half_axis = T[:3, ax] * s.size[ax] / 2.0
+                self._axis[i] = [T[:3, 3] - half_axis, T[:3, 3] + half_axis]
+                self._probe_r[i] = np.linalg.norm(sub) / 2.0
+                self._thick[i] = float(s.size.min() / 2.0)
+                self._bs_r[i] = float(np.linalg.norm(s.size) / 2.0)
+            self._geom_pose[i] = T
+        self._ks = ks
+
+        self._is_capsule = np.array([s.kind == "capsule" for s in self.moving], dtype=bool)
+        both = (
+            self._is_capsule[pairs[:, 0]] & self._is_capsule[pairs[:, 1]]
+            if pairs.size
+            else np.zeros(0, bool)
+        )
+        seg_len2 = np.sum((self._axis[:, 1] - self._axis[:, 0]) ** 2, axis=1)
+        self._cc_pairs = np.nonzero(both)[0]
+        self._coal_pairs = np.nonzero(~both)[0]
+        seg = np.stack([[s.p0, s.p1] for s in self.moving]) if M else np.zeros((0, 2, 3))
+        self._segT = np.ascontiguousarray(np.swapaxes(seg, -1, -2))  # (M, 3, 2)
+        rad = np.array([s.radius for s in self.moving])
+        self._cc_a, self._cc_b = pairs[self._cc_pairs, 0], pairs[self._cc_pairs, 1]
+        self._rad_sum = rad[self._cc_a] + rad[self._cc_b]
+        self._co_a, self._co_b = pairs[self._coal_pairs, 0], pairs[self._coal_pairs, 1]
+        # Rigid links keep their lengths: |d|^2 of each segment is a constant of the scene.
+        self._cc_aa, self._cc_ee = seg_len2[self._cc_a], seg_len2[self._cc_b]
+
+        self._req = coal.DistanceRequest()
+        self._req.enable_signed_distance = True
+        self._res = coal.DistanceResult()
+        self._T = coal.Transform3s()
+        self._I = coal.Transform3s()
+
+        # ComputeDistance functors cache the pair's dispatch; one per (shape, obstacle).
+        self._env_pose = (
+            np.stack([np.asarray(b.pose, float) for b in self.environment])
+            if self.environment
+            else np.zeros((0, 4, 4))
+        )
+        self._env_half = (
+            np.stack([np.asarray(b.size, float) / 2.0 for b in self.environment])
+            if self.environment
+            else np.zeros((0, 3))
+        )
+        self._env_inv = inverse(self._env_pose) if self.environment else self._env_pose
+        # Row-vector form of p -> R_e^T (p - t_e) for all boxes at once: p @ [R_0 .. R_E] - t R.
+        self._env_Rcat = (
+            np.concatenate(list(self._env_pose[:, :3, :3]), axis=1)
+            if self.environment
+            else np.zeros((3, 0))
+        )
+        self._env_tloc = np.einsum(
+            "ej,eji->ei", self._env_pose[:, :3, 3], self._env_pose[:, :3, :3]
+        ).reshape(-1)
+        # ComputeDistance keeps raw pointers to its geometries: the scene must own them.
+        self._env_geoms = [coal.Box(*np.asarray(b.size, float)) for b in self.environment]
+        self._fn_env = [
+            [coal.ComputeDistance(g, eg) for eg in self._env_geoms] for g in self._geoms
+        ]
+        needs_coal = set(self._coal_pairs.tolist())
+        self._fn_self = [
+            coal.ComputeDistance(self._geoms[int(a)], self._geoms[int(b)])
+            if p in needs_coal
+            else None
+            for p, (a, b) in enumerate(pairs)
+        ]
+        self._fn_hull: list[Any] = []
+        self._fn_bvh: list[Any] = []
+        if part is not None:
+            if part.hull is not None:
+                self._fn_hull = [coal.ComputeDistance(g, part.hull) for g in self._geoms]
+            if part.bvh is not None:
+                self._fn_bvh = [coal.ComputeDistance(g, part.bvh) for g in self._geoms]
+
+    # ----------------------------------------------------------------------------------------
+
+    def _query(self, fn: Any, rel: Array) -> float:
+        self._T.setRotation(rel[:3, :3])
+        self._T.setTranslation(rel[:3, 3])
+        self._res.clear()  # stale min_distance would prune the next BVH traversal
+        return float(fn(self._T, self._I, self._req, self._res))
+
+    def distances(
+        self,
+        frames: Array,
+        part_poses: Array | None = None,
+        exact_below: float | None = None,
+    ) -> ClearanceTable:
+        """Signed minimum distances for every sample (eq. 12, 18, 19).
+
+        Args:
+            frames: ``(N, F, 4, 4)`` robot frames from :meth:`SerialChain.frames` (tool0 last),
+                in the robot base frame; ``(F, 4, 4)`` is one sample.
+            part_poses: ``(N, 4, 4)`` or ``(4, 4)`` part pose in the base frame per sample (the
+                placement, eq. 2); required when the scene has a part.
+            exact_below: the caller's safe distance plus a margin: pairs whose cheap lower bound
+                (probe spheres, eq. 13-14; hull distance for non-convex meshes) is at or above it
+                report that bound instead of the exact distance. The safe-distance penalty
+                (eq. 21) is zero for them either way. None: every pair exact (up to ``cutoff``).
+
+        Returns:
+            The :class:`ClearanceTable`.
+
+        Raises:
+            ValueError: frames of the wrong shape, a shape's frame index out of range, or a part
+                without poses.
+        """
+        F = np.asarray(frames, dtype=float)
+        if F.ndim == 3:
+            F = F[None]
+        if F.ndim != 4 or F.shape[-2:] != (4, 4):
+            raise ValueError(f"frames must be (N, F, 4, 4), got {F.shape}")
+        N = F.shape[0]
+        M = len(self.moving)
+        if M and self._frame.max() >= F.shape[1]:
+            raise ValueError(
+                f"shape '{self.moving[int(np.argmax(self._frame))].name}' uses frame "
+                f"{int(self._frame.max())}; frames has {F.shape[1]} (0..{F.shape[1] - 1})"
+            )
+        thr = min(math.inf if exact_below is None else float(exact_below), self.cutoff)
+
+        Fm = F[:, self._frame]  # (N, M, 4, 4)
+        # Shape axes in the base frame, written out per component: numpy's matmul and einsum
+        # are several times slower on stacks of tiny matrices than six broadcast products.
+        R, t = Fm[..., :3, :3], Fm[..., :3, 3]
+        ax = self._axis
+        w0 = R[..., 0] * ax[:, 0, 0:1] + R[..., 1] * ax[:, 0, 1:2] + R[..., 2] * ax[:, 0, 2:3] + t
+        w1 = R[..., 0] * ax[:, 1, 0:1] + R[..., 1] * ax[:, 1, 1:2] + R[..., 2] * ax[:, 1, 2:3] + t
+        axis = _ShapeAxes(w0, w1 - w0, self._ks, self._probe_r)
+        center = w0 + 0.5 * axis.d
+
+        # ---- environment: eq. 14 on the bounding spheres, then on the probes, then coal -----
+        E = len(self.environment)
+        env = np.full((N, M), math.inf)
+        env_idx = np.full((N, M), -1, dtype=np.int64)
+        if E and M:
+            # One (N*M, 3) @ (3, 3E) product moves every centre into every box's frame.
+            local = (center.reshape(-1, 3) @ self._env_Rcat - self._env_tloc).reshape(N, M, E, 3)
+            lb = _point_box_signed(local, self._env_half) - self._bs_r[:, None]
+            n, m, e = np.nonzero(lb < thr)
+            if n.size:
+                lb2 = axis.box_bound(
+                    n, m, self._env_pose[e, :3, :3], self._env_pose[e, :3, 3], self._env_half[e]
+                )
+                lb[n, m, e] = lb2
+                keep = lb2 < thr
+                n, m, e = n[keep], m[keep], e[keep]
+            if n.size:
+                rel = self._env_inv[e] @ (Fm[n, m] @ self._geom_pose[m])
+                fns = self._fn_env
+                for i, (ni, mi, ei) in enumerate(zip(n.tolist(), m.tolist(), e.tolist())):
+                    lb[ni, mi, ei] = self._query(fns[mi][ei], rel[i])
+            env_idx = np.argmin(lb, axis=2)
+            env = np.take_along_axis(lb, env_idx[..., None], axis=2)[..., 0]
+
+        # ---- part ---------------------------------------------------------------------------
+        part = np.full((N, M), math.inf)
+        if self.part is not None and M:
+            if part_poses is None:
+                raise ValueError(f"scene has part '{self.part.name}': part_poses is required")
+            P = np.asarray(part_poses, dtype=float)
+            P = np.broadcast_to(P, (N, 4, 4)) if P.shape == (4, 4) else P
+            if P.shape != (N, 4, 4):
+                raise ValueError(f"part_poses must be (N, 4, 4) with N = {N}, got {P.shape}")
+            part = self._part_distances(P, axis, center, Fm, thr)
+
+        # ---- self (eq. 19) ------------------------------------------------------------------
+        Pn = self.self_pairs.shape[0]
+        selfd = np.full((N, Pn), math.inf)
+        if self._cc_pairs.size:
+            ia, ib = self._cc_a, self._cc_b
+            selfd[:, self._cc_pairs] = (
+                _segment_distance(
+                    w0[:, ia] - w0[:, ib], axis.d[:, ia], axis.d[:, ib], self._cc_aa, self._cc_ee
+                )
+                - self._rad_sum
+            )
+        if self._coal_pairs.size:
+            ia, ib = self._co_a, self._co_b
+            lb = (
+                np.linalg.norm(center[:, ia] - center[:, ib], axis=-1)
+                - self._bs_r[ia]
+                - self._bs_r[ib]
+            )  # eq. 13
+            n, j = np.nonzero(lb < thr)
+            if n.size:
+                # Eq. 13 again on every probe sphere of one shape against every probe of the other.
+                ca, cb = axis.probes(n, ia[j]), axis.probes(n, ib[j])
+                gap = np.linalg.norm(ca[:, :, None] - cb[:, None], axis=-1)
+                gap -= self._probe_r[ia[j], None, None] + self._probe_r[ib[j], None, None]
+                lb2 = gap.reshape(n.size, -1).min(axis=1)
+                lb[n, j] = lb2
+                keep = lb2 < thr
+                n, j = n[keep], j[keep]
+            if n.size:
+                a, b = ia[j], ib[j]
+                rel = inverse(Fm[n, b] @ self._geom_pose[b]) @ (Fm[n, a] @ self._geom_pose[a])
+                fns = self._fn_self
+                for i, (ni, ji, pi) in enumerate(
+                    zip(n.tolist(), j.tolist(), self._coal_pairs[j].tolist())
+                ):
+                    lb[ni, ji] = self._query(fns[pi], rel[i])
+            selfd[:, self._coal_pairs] = lb
+
+        if math.isfinite(self.cutoff):
+            np.minimum(env, self.cutoff, out=env)
+            np.minimum(part, self.cutoff, out=part)
+            np.minimum(selfd, self.cutoff, out=selfd)
+        minimum = (
+            np.min(np.concatenate([part, env, selfd], axis=1), axis=1)
+            if (2 * M + Pn)
+            else np.full(N, math.inf)
+        )
+        return ClearanceTable(
+            shape_names=tuple(s.name for s in self.moving),
+            tool_mask=self._tool.copy(),
+            part_name=self.part.name if self.part is not None else "",
+            environment_names=tuple(b.name for b in self.environment),
+            self_pairs=self.self_pairs,
+            part=part,
+            environment=env,
+            environment_index=env_idx,
+            self_distance=selfd,
+            minimum=minimum,
+            threshold=thr,
+        )
+
+    def _part_distances(
+        self, P: Array, axis: _ShapeAxes, center: Array, Fm: Array, thr: float
+    ) -> Array:
+        part = self.part
+        assert part is not None
+        box_w = P @ part.box_pose  # (N, 4, 4)
+        # Bounding spheres vs the part's box (eq. 14), then the probes of the survivors.
+        local = np.matmul(center - box_w[:, None, :3, 3], box_w[:, :3, :3])
+        out = _point_box_signed(local, part.box_half) - self._bs_r
+        n, m = np.nonzero(out < thr)
+        if n.size:
+            lb2 = axis.box_bound(
+                n, m, box_w[n, :3, :3], box_w[n, :3, 3], np.broadcast_to(part.box_half, (n.size, 3))
+            )
+            out[n, m] = lb2
+            keep = lb2 < thr
+            n, m = n[keep], m[keep]
+        if n.size == 0:
+            return out
+        # Shapes in the coal frame of the part's geometry: the box's own frame, else part coords.
+        obstacle = box_w if part.kind == "box" else P
+        rel = inverse(obstacle[n]) @ (Fm[n, m] @ self._geom_pose[m])
+        if part.kind in ("box", "convex"):
+            fns = self._fn_hull
+            for i, (ni, mi) in enumerate(zip(n.tolist(), m.tolist())):
+                out[ni, mi] = self._query(fns[mi], rel[i])
+            return out
+
+        # Non-convex or open mesh: hull bound first, then the BVH, then inside tests in one batch.
+        inside_rows: list[int] = []
+        surface = np.empty(n.size)
+        for i in range(n.size):
+            if self._fn_hull:
+                dh = self._query(self._fn_hull[m[i]], rel[i])
+                if dh >= thr:
+                    out[n[i], m[i]] = dh
+                    surface[i] = math.nan
+                    continue
+            else:
+                dh = -math.inf
+            ds = self._query(self._fn_bvh[m[i]], rel[i])
+            out[n[i], m[i]] = ds
+            surface[i] = ds
+            if part.kind == "solid" and dh <= 0.0 and ds > 0.0:
+                inside_rows.append(i)
+        if inside_rows:
+            rows = np.asarray(inside_rows)
+            mi = m[rows]
+            pts = rel[rows, :3, 3]
+            # rel maps the shape's coal frame into part coordinates; its origin is the segment
+            # midpoint / box centre, a point of the shape, so one test decides the whole shape
+            # (it touches no triangle: d_s > 0).
+            inside = part.contains(pts)
+            for r, mm, ins in zip(rows, mi, inside):
+                if ins:
+                    out[n[r], mm] = -(surface[r] + 2.0 * self._thick[mm])
+        return out
