@@ -20,7 +20,7 @@ that theta5 stays accurate near the wrist singularity.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from itertools import product
 
 import numpy as np

@@ -20,7 +20,7 @@ import numpy as np
 
 from engine.kinematics.chain import SerialChain
 from engine.kinematics.opw import AnalyticBranches, branch_of_solution, turn_copies_within_limits, wrap_to_pi
-from engine.transforms import Array, homogeneous, inverse, rot_x, rot_z
+from engine.transforms import Array, homogeneous, rot_x, rot_z
 
 #: Bit 0 elbow, bit 1 shoulder, bit 2 wrist; "left" / "up" / "noflip" is the + sign of the acos.
 UR_BRANCHES: tuple[str, ...] = tuple(
@@ -144,12 +144,12 @@ class URSolver(AnalyticBranches):
 
         c5_raw = (pos[:, 0] * s1 - pos[:, 1] * c1 - p.d4) / p.d6
         residual = residual + p.d6 * np.maximum(np.abs(c5_raw) - 1.0, 0.0)
-        c5 = np.clip(c5_raw, -1.0, 1.0)
+        c5_clipped = np.clip(c5_raw, -1.0, 1.0)
         z6 = R[:, :, 2]
         # |sin t5| from the flange axis' component normal to y1: accurate near s5 = 0 unlike sqrt(1 - c5^2).
         s5_abs = np.hypot(z6[:, 0] * c1 + z6[:, 1] * s1, z6[:, 2])
-        t5 = np.arctan2(wrist_sign * s5_abs, c5)
-        s5 = np.sin(t5)
+        t5 = np.arctan2(wrist_sign * s5_abs, c5_clipped)
+        s5, c5 = np.sin(t5), np.cos(t5)
 
         num = -R[:, 0, 1] * s1 + R[:, 1, 1] * c1
         den = R[:, 0, 0] * s1 - R[:, 1, 0] * c1
@@ -179,12 +179,18 @@ class URSolver(AnalyticBranches):
             v = np.einsum("nji,nj->ni", R, z4)
             t6 = np.where(singular, np.arctan2(-v[:, 0], -v[:, 1]), t6)
 
-        # T14 = T01^-1 T T56^-1 T45^-1 by the explicit DH blocks, batched.
-        T01 = homogeneous(rot_z(t1), np.zeros(3)) @ _dh_fixed(p.d1, 0.0, UR_ALPHA[0])
-        T45 = homogeneous(rot_z(t5), np.zeros(3)) @ _dh_fixed(p.d5, 0.0, UR_ALPHA[4])
-        T56 = homogeneous(rot_z(t6), np.zeros(3)) @ _dh_fixed(p.d6, 0.0, UR_ALPHA[5])
-        T14 = inverse(T01) @ T @ inverse(T45 @ T56)
-        px, py = T14[:, 0, 3], T14[:, 1, 3]
+        # T14 = T01^-1 T T56^-1 T45^-1 without 4x4 products: from R45 = Rz(t5) Rx(-pi/2) and
+        # R56 = Rz(t6), frame 4's axes in the base are z4 = -s6 x6 - c6 y6 and
+        # x4 = c5 c6 x6 - c5 s6 y6 - s5 z6; its origin is o4 = p5 - d5 z4. Frame 1 is
+        # Rz(t1) Tz(d1) Rx(pi/2), so a base vector v reads (w0, w2, -w1) in it, w = Rz(-t1) v.
+        s6, c6 = np.sin(t6), np.cos(t6)
+        x6, y6 = R[:, :, 0], R[:, :, 1]
+        z4 = -s6[:, None] * x6 - c6[:, None] * y6
+        x4 = (c5 * c6)[:, None] * x6 - (c5 * s6)[:, None] * y6 - s5[:, None] * z6
+        o4 = p5 - p.d5 * z4
+        o4[:, 2] -= p.d1
+        px = c1 * o4[:, 0] + s1 * o4[:, 1]
+        py = o4[:, 2]
         L2 = px * px + py * py
         L = np.sqrt(L2)
         la2, la3 = abs(p.a2), abs(p.a3)
@@ -194,7 +200,7 @@ class URSolver(AnalyticBranches):
         s3 = np.sin(t3)
         t2 = np.arctan2(py, px) - np.arctan2(p.a3 * s3, p.a2 + p.a3 * np.cos(t3))
         # R14 = Rz(t2 + t3 + t4) Rx(pi/2): its first column is (cos t234, sin t234, 0).
-        t234 = np.arctan2(T14[:, 1, 0], T14[:, 0, 0])
+        t234 = np.arctan2(x4[:, 2], c1 * x4[:, 0] + s1 * x4[:, 1])
         t4 = t234 - t2 - t3
 
         q = wrap_to_pi(np.stack([t1, t2, t3, t4, t5, t6], axis=-1))
