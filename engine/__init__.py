@@ -1,0 +1,47 @@
+"""cellplace engine: optimal part placement for a fixed tool path (SUMT, Ahmad et al.).
+
+The public entry points are :func:`solve_job` (a validated ``schemas.Job`` in, a
+``schemas.Result`` out) and :func:`solve` (a numeric :class:`~engine.problem.Problem` in, an
+:class:`~engine.search.Solution` out). The engine is pure: no web framework, no database, no
+global state; the CLI and the service's workers call the same functions.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from engine.problem import MeshResolver, Problem
+    from engine.search import Solution
+    from engine.sumt import ProgressCallback
+    from schemas.job import Job
+    from schemas.result import Result
+
+
+def solve(problem: Problem, progress: ProgressCallback | None = None) -> Solution:
+    """Solve a numeric problem: SUMT per branch, certificate, subdivision (see engine.search)."""
+    from engine.search import solve_problem
+
+    return solve_problem(problem, progress)
+
+
+def solve_job(
+    job: Job, progress: ProgressCallback | None = None, mesh_resolver: MeshResolver | None = None
+) -> Result:
+    """Solve a validated job and return the wire result.
+
+    Raises:
+        engine.errors.InvalidJob: what the schema cannot check (unknown robot, bad mesh, ...).
+    """
+    from engine.problem import build_problem
+    from engine.report import build_result
+
+    t0 = time.monotonic()
+    problem = build_problem(job, mesh_resolver)
+    t1 = time.monotonic()
+    solution = solve(problem, progress)
+    return build_result(solution, job.name, t1 - t0, time.monotonic() - t0)
+
+
+__all__ = ["solve", "solve_job"]

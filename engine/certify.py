@@ -41,6 +41,7 @@ class Violation:
     r: float | None
     amount: float
     message: str
+    where: str | None = None
 
 
 @dataclass
@@ -122,7 +123,7 @@ def certify(problem: Problem, X: Array, branch: int) -> Certificate:
     if problem.scene is not None:
         part_poses = np.broadcast_to(problem.part_poses(X[None])[0], (len(samples), 4, 4))
         table = problem.scene.distances(frames, part_poses, None)
-        clearance = np.where(reachable, table.min_per_sample(), np.inf)
+        clearance = np.where(reachable, table.minimum, np.inf)
         names = table.closest_names()
         sd = problem.safe_distance
         i_min = int(np.argmin(clearance))

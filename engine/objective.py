@@ -72,6 +72,18 @@ class Evaluation:
         """Sum of the penalty terms, ``(B,)``."""
         return self.f_j + self.f_ca + self.f_u + self.f_reach
 
+    def satisfied(self, safe_distance: float) -> Array:
+        """``(B,)``: every sample reachable, within the true joint limits and clear by SD.
+
+        This is the stopping test of SUMT: the penalties use margins (see the module docstring),
+        so a placement can satisfy the true constraints while a penalty is still a hair above 0.
+        """
+        ok = np.all(self.reachable, axis=-1) & np.all(self.joint_violation <= 0.0, axis=-1)
+        ok &= self.f_u <= 0.0
+        if self.clearance is not None:
+            ok &= np.all(self.clearance >= safe_distance, axis=-1)
+        return ok
+
     def total(self, beta: float) -> Array:
         """F of eq. 24 at penalty weight ``beta``, ``(B,)``."""
         return self.f_m + beta * self.penalty
@@ -152,7 +164,8 @@ def evaluate(
         table = problem.scene.distances(
             frames.reshape((B * S,) + frames.shape[2:]), part_poses.reshape(B * S, 4, 4), cutoff
         )
-        d = table.all_distances().reshape(B, S, -1)
+        d = np.concatenate([table.part, table.environment, table.self_distance], axis=1)
+        d = d.reshape(B, S, -1)
         deficit = np.maximum(sd - d, 0.0)
         per_sample = np.where(reachable, np.sum(deficit**2, axis=-1), 0.0)
         f_ca = np.sum(w * per_sample, axis=-1)

@@ -6,14 +6,23 @@ numbers; everything downstream (objective, SUMT, certificate) sees only :class:`
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, replace
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from engine.path import PathSamples, quadrature_samples
-from engine.placement import PlacementVariables
+from engine.placement import VARIABLES, PlacementVariables
 from engine.robots.model import RobotModel
 from engine.transforms import Array, inverse, placement_matrix
+
+if TYPE_CHECKING:
+    from engine.collision import MovingShape, PartGeometry
+    from engine.mesh import TriangleMesh
+    from schemas.job import Job
+
+MeshResolver = Callable[[str], "TriangleMesh"]
 
 
 @dataclass(frozen=True)
@@ -58,6 +67,7 @@ class Problem:
         det_ref: typical |det J| of the robot (m^3), the scale for singularity floors.
         settings: solver settings.
         first_frame: index of ``frames[0]`` in the job's path (non-zero for subpaths).
+        initial: the user's starting placement ``(6,)``, or None for the paper's start.
     """
 
     robot: RobotModel
@@ -70,6 +80,7 @@ class Problem:
     det_ref: float
     settings: SolverSettings
     first_frame: int = 0
+    initial: Array | None = None
 
     @property
     def tcp_inverse(self) -> Array:
@@ -116,3 +127,154 @@ def reference_manipulability(robot: RobotModel, count: int = 512, seed: int = 0)
     hi = np.minimum(robot.upper, np.pi)
     q = rng.uniform(lo, hi, size=(count, robot.n_joints))
     return float(np.median(manipulability_measure(robot.chain.jacobian(q))))
+
+
+def _resolve_robot(job: Job) -> RobotModel:
+    from engine.robots.catalog import load_robot
+    from engine.robots.urdf import load_urdf_robot
+
+    ref = job.robot
+    if ref.id is not None:
+        return load_robot(ref.id)
+    return load_urdf_robot(
+        ref.urdf or "", base_link=ref.base_link, tip_link=ref.tip_link, robot_id=ref.name or "custom"
+    )
+
+
+def _tool_shapes(job: Job, n_joints: int, tcp: Array) -> list[MovingShape]:
+    """Tool solids attached to the flange frame, cut clear of the exempt sphere about the TCP."""
+    from engine.collision import MovingShape
+    from engine.tool import clip_segment_outside_sphere
+
+    flange = n_joints + 1
+    tool = job.tool
+    centre = tcp[:3, 3]
+    shapes: list[MovingShape] = []
+    for i, s in enumerate(tool.shapes):
+        name = f"tool:{s.name or f'{s.type}{i}'}"
+        if s.type == "box":
+            shapes.append(MovingShape.box(flange, s.size, s.pose.matrix(), name, is_tool=True))
+            continue
+        p0, p1 = (s.center, s.center) if s.type == "sphere" else (s.p0, s.p1)
+        pieces = clip_segment_outside_sphere(
+            np.asarray(p0, float), np.asarray(p1, float), s.radius, centre, tool.tip_exempt_radius
+        )
+        for j, (a, b) in enumerate(pieces):
+            suffix = f"#{j + 1}" if len(pieces) > 1 else ""
+            shapes.append(MovingShape.capsule(flange, a, b, s.radius, name + suffix, is_tool=True))
+    return shapes
+
+
+def _self_pairs(robot: RobotModel, n_tool: int) -> Array:
+    """Robot self pairs from the catalog plus every tool shape against links 1..n-3.
+
+    The tool is mounted on the wrist; it can only hit the links before the wrist (a 6R arm's
+    base, shoulder, upper arm and forearm), not the wrist links that carry it.
+    """
+    pairs = [tuple(p) for p in np.asarray(robot.self_pairs, dtype=int).reshape(-1, 2)]
+    n_links = len(robot.capsules)
+    reachable_frames = robot.n_joints - 3
+    for t in range(n_tool):
+        for i, c in enumerate(robot.capsules):
+            if c.frame <= reachable_frames:
+                pairs.append((i, n_links + t))
+    return np.array(pairs, dtype=int).reshape(-1, 2)
+
+
+def _part_geometry(job: Job, mesh_resolver: MeshResolver | None) -> PartGeometry:
+    from engine.collision import PartGeometry
+    from engine.errors import InvalidJob
+    from engine.mesh import decode_base64, load_mesh
+
+    part = job.part
+    name = f"part:{part.name}" if part.name else "part"
+    if part.box is not None:
+        return PartGeometry.from_box(part.box.size, part.box.pose.matrix(), name)
+    if part.mesh is not None:
+        data = decode_base64(part.mesh.data_base64, "part.mesh.data_base64")
+        mesh = load_mesh(data, part.mesh.format, part.mesh.units, field="part.mesh")
+        return PartGeometry.from_mesh(mesh, name)
+    if mesh_resolver is None:
+        raise InvalidJob(
+            "part.mesh_id",
+            "a mesh_id is resolved by the service; to solve offline inline the mesh as "
+            "part.mesh.data_base64",
+        )
+    return PartGeometry.from_mesh(mesh_resolver(part.mesh_id or ""), name)
+
+
+def build_problem(job: Job, mesh_resolver: MeshResolver | None = None) -> Problem:
+    """Turn a validated job into the numeric :class:`Problem` (the engine's edge).
+
+    Args:
+        job: the job, validated by ``schemas.job.parse_job``.
+        mesh_resolver: turns a ``part.mesh_id`` into a mesh (the service's store); None offline.
+
+    Raises:
+        InvalidJob: what validation of the schema cannot see (unknown robot, mesh that does not
+            parse, a branch index the robot does not have).
+    """
+    from engine.collision import CollisionScene, FixedBox, MovingShape
+    from engine.errors import InvalidJob
+
+    robot = _resolve_robot(job)
+    tcp = job.tool.tcp.matrix()
+    frames = np.stack([f.matrix() for f in job.path.frames])
+    samples = quadrature_samples(frames, job.path.samples_per_segment)
+
+    lower, upper = job.placement.bounds()
+    fixed = np.zeros(6, bool)
+    values = np.zeros(6)
+    for i, name in enumerate(VARIABLES):
+        c = getattr(job.placement, name)
+        if c.fixed is not None:
+            fixed[i], values[i] = True, c.fixed
+    variables = PlacementVariables(fixed, values, np.asarray(lower, float), np.asarray(upper, float))
+
+    opts = job.options
+    n_branches = len(robot.ik.branches)
+    if opts.branches is not None:
+        bad = [b for b in opts.branches if not 0 <= b < n_branches]
+        if bad:
+            raise InvalidJob(
+                "options.branches",
+                f"branch {bad[0]} does not exist; robot '{robot.id}' has branches 0..{n_branches - 1}: "
+                + ", ".join(f"{i} = {n}" for i, n in enumerate(robot.ik.branches)),
+            )
+    settings = SolverSettings(
+        seed=opts.seed,
+        time_limit_s=opts.time_limit_s,
+        branches=tuple(opts.branches) if opts.branches is not None else None,
+        certify_step_m=opts.certify_step_m,
+        certify_step_rad=float(np.deg2rad(opts.certify_step_deg)),
+        subdivide=opts.subdivide,
+        max_subpaths=opts.max_subpaths,
+    )
+
+    scene = None
+    if job.collision.enabled:
+        links = [MovingShape.from_capsule(c) for c in robot.capsules]
+        tool = _tool_shapes(job, robot.n_joints, tcp)
+        pairs = _self_pairs(robot, len(tool)) if job.collision.self_collision else np.zeros((0, 2), int)
+        env = [
+            FixedBox(np.asarray(b.size, float), b.pose.matrix(), f"env:{b.name or i}")
+            for i, b in enumerate(job.environment.boxes)
+        ]
+        scene = CollisionScene(links + tool, pairs, _part_geometry(job, mesh_resolver), env)
+
+    initial = None
+    if job.placement.initial is not None:
+        p = job.placement.initial
+        initial = variables.clip(np.array([p.x, p.y, p.z, p.roll, p.pitch, p.yaw], float))
+    return Problem(
+        robot=robot,
+        tcp=tcp,
+        frames=frames,
+        samples=samples,
+        variables=variables,
+        scene=scene,
+        safe_distance=job.collision.safe_distance,
+        det_ref=reference_manipulability(robot),
+        settings=settings,
+        initial=initial,
+    )

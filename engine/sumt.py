@@ -12,7 +12,7 @@ well behaved) the search
 
 The inner minimiser is L-BFGS-B, a quasi-Newton method like the paper's Dennis and Schnabel,
 with the user's inequality bounds as box bounds, so they hold exactly at every iterate; eq. 22's
-penalty is still evaluated and stays 0. The gradient is by central differences, all 2n+1
+penalty is still evaluated and stays 0. The gradient is by forward differences, all n+1
 placements of one gradient evaluated in one vectorised batch.
 """
 
@@ -32,7 +32,7 @@ from engine.transforms import Array, inverse, matrix_to_placement
 ProgressCallback = Callable[[str, float, int, float | None], None]
 """progress(stage, fraction, iteration, best_objective): stage is a short human label."""
 
-FD_STEP = 1e-5
+FD_STEP = 1e-6
 BETA_GROWTH = 10.0
 MAX_STAGES = 8
 INNER_ITERATIONS = 60
@@ -60,8 +60,8 @@ class IterationRecord:
 class BranchOutcome:
     """What the SUMT run on one branch ended with.
 
-    ``penalty_free`` says that every penalty was zero at the final iterate on the quadrature
-    samples (with the optimisation margins); the certificate has the last word on feasibility.
+    ``penalty_free`` says that the final iterate meets every constraint on the quadrature samples
+    (:meth:`Evaluation.satisfied`); the certificate has the last word on feasibility.
     """
 
     branch: int
@@ -150,6 +150,8 @@ def run_branch(
     deadline: float,
     progress: ProgressCallback | None = None,
     label: str = "",
+    max_stages: int = MAX_STAGES,
+    inner_iterations: int = INNER_ITERATIONS,
 ) -> BranchOutcome:
     """SUMT (eq. 24) on one IK branch from the placement ``start (6,)``.
 
@@ -180,7 +182,8 @@ def run_branch(
 
     if len(free) == 0:
         ev = ev0
-        return BranchOutcome(branch, start.copy(), ev, beta0, 0, 0, 1, bool(ev.penalty[0] == 0.0),
+        return BranchOutcome(branch, start.copy(), ev, beta0, 0, 0, 1,
+                             bool(ev.satisfied(problem.safe_distance)[0]),
                              history, "every placement variable is fixed")
 
     best_z = z.copy()
@@ -189,31 +192,28 @@ def run_branch(
     timed_out = False
     message = ""
     cache: dict[bytes, tuple[float, float, float]] = {}
-    for stage in range(MAX_STAGES):
+    for stage in range(max_stages):
         beta = beta0 * BETA_GROWTH**stage
 
         def fun(zc: Array, beta: float = beta) -> tuple[float, Array]:
             h = FD_STEP
-            eye = np.eye(len(zc)) * h
-            zs = np.concatenate([zc[None], zc + eye, zc - eye])
+            zs = np.concatenate([zc[None], zc + np.eye(len(zc)) * h])
             F, ev = batch(zs, beta)
             cache[zc.tobytes()] = (float(F[0] * f_m0), float(ev.f_m[0]), float(ev.penalty[0]))
-            g = (F[1 : 1 + len(zc)] - F[1 + len(zc) :]) / (2 * h)
-            return float(F[0]), g
+            return float(F[0]), (F[1:] - F[0]) / h
 
-        def callback(intermediate_result: object, stage: int = stage, beta: float = beta) -> None:
-            xk = np.asarray(intermediate_result.x)  # type: ignore[attr-defined]
+        def callback(xk: Array, stage: int = stage, beta: float = beta) -> None:
             counter["iterations"] += 1
             F, fm, pen = cache.get(xk.tobytes(), (float("nan"),) * 3)
             history.append(IterationRecord(branch, stage, beta, counter["iterations"],
                                            variables.expand(xk).tolist(), F, fm, pen))
             if progress is not None:
-                progress(label or f"branch {branch}", min(stage / MAX_STAGES, 1.0),
+                progress(label or f"branch {branch}", min(stage / max_stages, 1.0),
                          counter["iterations"], F)
 
         try:
             res = minimize(fun, z, jac=True, method="L-BFGS-B", bounds=bounds, callback=callback,
-                           options={"maxiter": INNER_ITERATIONS, "ftol": 1e-12, "gtol": 1e-7})
+                           options={"maxiter": inner_iterations, "ftol": 1e-12, "gtol": 1e-7})
             z = np.asarray(res.x)
         except Deadline:
             timed_out = True
@@ -224,11 +224,11 @@ def run_branch(
         best_z = z.copy()
         ev = evaluate(problem, variables.expand(best_z)[None], branch)
         counter["evaluations"] += 1
-        if ev.penalty[0] == 0.0:
-            message = f"penalties zero after stage {stage} (beta = {beta:.3g})"
+        if ev.satisfied(problem.safe_distance)[0]:
+            message = f"constraints met after stage {stage} (beta = {beta:.3g})"
             break
     else:
-        message = f"penalties still {float(ev.penalty[0]):.3g} after {MAX_STAGES} stages"
+        message = f"penalties still {float(ev.penalty[0]):.3g} after {max_stages} stages"
 
     X = variables.expand(best_z)
     ev = evaluate(problem, X[None], branch)
@@ -240,7 +240,7 @@ def run_branch(
         stages=stage + 1,
         iterations=counter["iterations"],
         evaluations=counter["evaluations"],
-        penalty_free=bool(ev.penalty[0] == 0.0),
+        penalty_free=bool(ev.satisfied(problem.safe_distance)[0]),
         history=history,
         message=message,
         timed_out=timed_out,

@@ -90,7 +90,7 @@ def unique_rows(q: Array, tol: float = 1e-9) -> Array:
     return np.array(keep).reshape(-1, q.shape[1])
 
 
-def branch_of_solution(solver: "AnalyticBranches", T: Array, q: Array, tol: float = 1e-6) -> Array:
+def branch_of_solution(solver: AnalyticBranches, T: Array, q: Array, tol: float = 1e-6) -> Array:
     """Index of the branch of ``solver`` whose solution at ``T (N,4,4)`` equals ``q (N,6)`` mod 2 pi.
 
     -1 where no branch matches (unreachable, or within ``tol`` of a branch boundary ambiguity).

@@ -19,7 +19,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from engine.kinematics.chain import SerialChain
-from engine.kinematics.opw import AnalyticBranches, branch_of_solution, turn_copies_within_limits, wrap_to_pi
+from engine.kinematics.opw import (
+    AnalyticBranches,
+    branch_of_solution,
+    turn_copies_within_limits,
+    wrap_to_pi,
+)
 from engine.transforms import Array, homogeneous, rot_x, rot_z
 
 #: Bit 0 elbow, bit 1 shoulder, bit 2 wrist; "left" / "up" / "noflip" is the + sign of the acos.

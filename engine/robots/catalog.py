@@ -17,7 +17,7 @@ Frames (DESIGN.md, REP-199): the chain runs from the controller's base frame to 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from functools import lru_cache
+from functools import cache
 
 import numpy as np
 
@@ -288,7 +288,7 @@ def _singular_and_reach(entry: CatalogEntry) -> tuple[dict[int, float], float]:
     return {4: 0.0, 2: 0.0}, reach
 
 
-@lru_cache(maxsize=None)
+@cache
 def load_robot(robot_id: str) -> RobotModel:
     """The :class:`RobotModel` of a catalog arm (cached); raises :class:`RobotNotFound`."""
     entry = catalog_entry(robot_id)

@@ -63,6 +63,7 @@ class RobotModel:
             spherical-wrist arm, the elbow at full stretch), for the initial location (sec. 7.2).
         reach: radius of the workspace sphere about the shoulder, for sanity checks and seeding.
         vendor: maker's name; source: where the parameters were taken from.
+        joint_names: controller joint names, in chain order (default joint_1 .. joint_n).
     """
 
     id: str
@@ -78,10 +79,16 @@ class RobotModel:
     reach: float = 1.0
     vendor: str = ""
     source: str = ""
+    joint_names: tuple[str, ...] = ()
 
     @property
     def n_joints(self) -> int:
         return self.chain.n_joints
+
+    @property
+    def joint_labels(self) -> tuple[str, ...]:
+        """``joint_names`` or, where the model has none, joint_1 .. joint_n."""
+        return self.joint_names or tuple(f"joint_{i + 1}" for i in range(self.n_joints))
 
     def within_limits(self, q: Array, tol: float = 1e-9) -> Array:
         """Boolean ``(...)``: every joint of ``q (..., n)`` within its limits."""

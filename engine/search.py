@@ -1,6 +1,6 @@
 """One placement solve: SUMT on every IK branch, certify the best, subdivide when none is feasible.
 
-This is what the CLI and the service's workers call (through :func:`engine.solve`).
+This is what the CLI and the service's workers call (through :func:`engine.solve_job`).
 """
 
 from __future__ import annotations
@@ -13,6 +13,8 @@ from engine.problem import Problem
 from engine.sumt import BranchOutcome, ProgressCallback, initial_placements, run_branch
 
 CERTIFY_CANDIDATES = 3
+SCREEN_ITERATIONS = 12
+REFINE_BRANCHES = 3
 
 
 @dataclass
@@ -54,20 +56,47 @@ def _rank(o: BranchOutcome) -> tuple[bool, float, float]:
     return (not o.penalty_free, float(o.evaluation.penalty[0]), o.objective)
 
 
+def _screen_rank(o: BranchOutcome) -> float:
+    """The penalised objective at the screening stage's beta: what the full SUMT continues."""
+    return float(o.evaluation.total(o.beta)[0])
+
+
 def solve_single(
     problem: Problem, deadline: float, progress: ProgressCallback | None = None, label: str = ""
 ) -> Solution:
-    """SUMT on each branch from its initial location; certify the best few; no subdivision."""
+    """SUMT on the IK branches from their initial locations; certify the best few.
+
+    Every branch region is searched (sec. 7.2: one run per region between singularities), in
+    two rounds so the time goes where the optima are: a screening round runs the first SUMT
+    stage for a few iterations on every branch; the full SUMT then continues, warm-started,
+    on the ``REFINE_BRANCHES`` branches whose screened objective is best (constraint-satisfying
+    ones first). Branches left after screening keep their screened result and are reported.
+    """
     t0 = time.monotonic()
     robot = problem.robot
     branches = problem.settings.branches or tuple(range(len(robot.ik.branches)))
-    outcomes: list[BranchOutcome] = []
+    screened: list[BranchOutcome] = []
     for i, b in enumerate(branches):
-        # Leave every remaining branch its share of the time that is left.
-        share = (deadline - time.monotonic()) / (len(branches) - i)
-        start = initial_placements(problem, b, count=1)[0]
-        name = f"{label}branch {b} ({robot.ik.branches[b]})"
-        outcomes.append(run_branch(problem, b, start, time.monotonic() + share, progress, name))
+        # Screening gets at most a quarter of the time left, shared by the branches left.
+        share = 0.25 * (deadline - time.monotonic()) / (len(branches) - i)
+        if problem.initial is not None:
+            start = problem.initial
+        else:
+            start = initial_placements(problem, b, count=1)[0]
+        name = f"{label}screening branch {b} ({robot.ik.branches[b]})"
+        screened.append(run_branch(problem, b, start, time.monotonic() + share, progress, name,
+                                   max_stages=1, inner_iterations=SCREEN_ITERATIONS))
+    by_branch = {o.branch: o for o in screened}
+    chosen_for_refine = sorted(screened, key=_screen_rank)[:REFINE_BRANCHES]
+    for i, o in enumerate(chosen_for_refine):
+        share = (deadline - time.monotonic()) / (len(chosen_for_refine) - i)
+        name = f"{label}branch {o.branch} ({robot.ik.branches[o.branch]})"
+        refined = run_branch(problem, o.branch, o.X, time.monotonic() + share, progress, name)
+        refined.iterations += o.iterations
+        refined.evaluations += o.evaluations
+        refined.history = o.history + refined.history
+        by_branch[o.branch] = refined
+    outcomes = [by_branch[b] for b in branches]
     t1 = time.monotonic()
 
     certified: dict[int, Certificate] = {}

@@ -1,0 +1,164 @@
+"""The result document of a solve: engine numbers -> ``schemas.result.Result`` (the engine's edge).
+
+Every figure is finite on the wire: infinite clearances (no obstacle) become None, 1/|det J| is
+already capped by the objective.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from engine import certify as cert_mod
+from engine.objective import Evaluation
+from engine.search import Solution
+from engine.sumt import BranchOutcome
+from schemas import result as out
+
+ENGINE_VERSION = "0.1.0"
+
+
+def _finite(x: float | None) -> float | None:
+    return None if x is None or not math.isfinite(x) else float(x)
+
+
+def _objective(ev: Evaluation, beta: float) -> out.ObjectiveBreakdown:
+    return out.ObjectiveBreakdown(
+        total=float(ev.total(beta)[0]),
+        manipulability=float(ev.f_m[0]),
+        joint_limits=float(ev.f_j[0]),
+        collision=float(ev.f_ca[0]),
+        user=float(ev.f_u[0]),
+        reach=float(ev.f_reach[0]),
+        beta=float(beta),
+    )
+
+
+def _violation(v: cert_mod.Violation, first_frame: int) -> out.Violation:
+    return out.Violation(
+        constraint=v.constraint,  # type: ignore[arg-type]
+        segment=None if v.segment is None else v.segment + first_frame,
+        r=v.r,
+        amount=float(v.amount),
+        where=v.where,
+        message=v.message,
+    )
+
+
+def _certificate(c: cert_mod.Certificate, first_frame: int) -> out.Certificate:
+    return out.Certificate(
+        passed=c.passed,
+        samples_checked=c.samples_checked,
+        step_m=c.step_m,
+        step_deg=float(np.rad2deg(c.step_rad)),
+        min_clearance=_finite(c.min_clearance),
+        min_clearance_where=c.min_clearance_where,
+        min_joint_margin=float(c.min_joint_margin) if math.isfinite(c.min_joint_margin) else -1.0,
+        min_det_j=float(c.min_det_j),
+        max_joint_step=float(c.max_joint_step),
+        branch_consistent=c.branch_consistent,
+        violations=[_violation(v, first_frame) for v in c.violations],
+    )
+
+
+def _trajectory(c: cert_mod.Certificate, first_frame: int) -> list[out.TrajectorySample]:
+    clearance = c.clearance
+    return [
+        out.TrajectorySample(
+            segment=int(c.samples.segment[i]) + first_frame,
+            r=float(c.samples.r[i]),
+            q=[float(v) for v in c.q[i]],
+            det_j=float(abs(c.det_j[i])),
+            min_distance=None if clearance is None else _finite(float(clearance[i])),
+        )
+        for i in range(c.samples_checked)
+    ]
+
+
+def _branch(robot_branches: tuple[str, ...], o: BranchOutcome) -> out.BranchOut:
+    return out.BranchOut(index=o.branch, name=robot_branches[o.branch])
+
+
+def _subpath(s: Solution) -> out.SubpathResult:
+    p = s.problem
+    return out.SubpathResult(
+        first_frame=p.first_frame,
+        last_frame=p.first_frame + len(p.frames) - 1,
+        feasible=s.feasible,
+        placement=out.PlacementOut.from_vector(s.best.X),
+        branch=_branch(p.robot.ik.branches, s.best),
+        objective=_objective(s.best.evaluation, s.best.beta),
+        trajectory=_trajectory(s.certificate, p.first_frame),
+        certificate=_certificate(s.certificate, p.first_frame),
+    )
+
+
+def _message(s: Solution) -> str:
+    c = s.certificate
+    if s.feasible:
+        clear = "" if c.min_clearance is None else f", min clearance {c.min_clearance * 1e3:.1f} mm"
+        return (f"feasible on branch {s.best.branch}: certified on {c.samples_checked} samples"
+                f"{clear}, min joint margin {np.rad2deg(c.min_joint_margin):.1f} deg")
+    if s.status == "subdivided":
+        return (f"no single placement is feasible; the path is split into {len(s.subpaths)} "
+                f"pieces, each feasible")
+    kinds = sorted({v.constraint for v in c.violations})
+    return (f"infeasible: the best placement (branch {s.best.branch}) breaks "
+            f"{', '.join(kinds) or 'constraints'}; see diagnosis")
+
+
+def build_result(solution: Solution, job_name: str | None, setup_s: float, total_s: float) -> out.Result:
+    """The wire result of a :class:`Solution`."""
+    s = solution
+    p = s.problem
+    robot = p.robot
+    best = s.best
+    diagnosis: list[out.Violation] = []
+    if not s.feasible:
+        diagnosis = out.Violation.worst_first([_violation(v, 0) for v in s.certificate.violations])
+    branches = []
+    for o in s.outcomes:
+        c = s.certified.get(o.branch)
+        branches.append(out.BranchSummary(
+            index=o.branch,
+            name=robot.ik.branches[o.branch],
+            feasible=bool(c is not None and c.passed),
+            objective=_objective(o.evaluation, o.beta),
+            placement=out.Placement6(**dict(zip(("x", "y", "z", "roll", "pitch", "yaw"),
+                                                 map(float, o.X)))),
+            iterations=o.iterations,
+            message=o.message if c is None else (o.message + ("; certified" if c.passed else
+                                                  "; certificate failed")),
+        ))
+    history = [
+        out.IterationRecord(branch=h.branch, stage=h.stage, beta=h.beta, iteration=h.iteration,
+                            x=h.x, objective=h.objective, manipulability=h.manipulability,
+                            penalty=h.penalty)
+        for o in s.outcomes for h in o.history if math.isfinite(h.objective)
+    ]
+    return out.Result(
+        job_name=job_name,
+        engine_version=ENGINE_VERSION,
+        robot_id=robot.id,
+        joint_names=list(robot.joint_labels),
+        feasible=s.feasible,
+        status=s.status,  # type: ignore[arg-type]
+        message=_message(s),
+        placement=out.PlacementOut.from_vector(best.X),
+        branch=_branch(robot.ik.branches, best),
+        objective=_objective(best.evaluation, best.beta),
+        trajectory=_trajectory(s.certificate, 0),
+        certificate=_certificate(s.certificate, 0),
+        diagnosis=diagnosis,
+        branches=branches,
+        history=history,
+        subpaths=[_subpath(sp) for sp in s.subpaths],
+        timings=out.Timings(
+            total_s=total_s,
+            setup_s=setup_s,
+            optimise_s=s.timings.get("optimise_s", 0.0) + sum(sp.timings.get("optimise_s", 0.0) for sp in s.subpaths),
+            certify_s=s.timings.get("certify_s", 0.0) + sum(sp.timings.get("certify_s", 0.0) for sp in s.subpaths),
+            evaluations=int(s.timings.get("evaluations", 0) + sum(sp.timings.get("evaluations", 0) for sp in s.subpaths)),
+        ),
+    )
