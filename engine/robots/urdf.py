@@ -172,7 +172,7 @@ def load_urdf_robot(
             raise InvalidJob(FIELD, f"{which} '{name}' not found; links are {', '.join(sorted(links))}")
     try:
         pin.buildModelFromXML(urdf_xml)
-    except Exception as exc:  # pinocchio raises bare RuntimeError / ValueError with its reason
+    except (RuntimeError, ValueError) as exc:  # pinocchio states its reason in the message
         raise InvalidJob(FIELD, f"pinocchio cannot read this URDF: {exc}") from None
 
     joints = _parse_joints(root)
