@@ -1,0 +1,151 @@
+"""The paper's examples (sec. 8) as job files, solved end to end, each result re-checked independently.
+
+The re-check does not trust the engine: it rebuilds the path with its own drive transform (scipy's
+rotation vectors), runs pinocchio's forward kinematics on the returned joint values and compares
+with [part][point(k)][D(r)][tool]^-1 (eq. 4, 7).
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pinocchio as pin
+import pytest
+from scipy.spatial.transform import Rotation
+
+from engine import solve_job
+from engine.robots.catalog import load_robot
+from engine.robots.pinocchio_model import build_pinocchio_model
+from schemas.job import Job, parse_job
+from schemas.result import Result
+
+EXAMPLES = Path(__file__).resolve().parents[2] / "examples"
+
+
+def _job(name: str) -> Job:
+    return parse_job((EXAMPLES / f"{name}.json").read_bytes())
+
+
+@pytest.fixture(scope="module")
+def results() -> dict[str, Result]:
+    """Each example solved once for the whole module (they take seconds each)."""
+    return {}
+
+
+def _solved(results: dict[str, Result], name: str) -> Result:
+    if name not in results:
+        results[name] = solve_job(_job(name))
+    return results[name]
+
+
+def _pose(p: dict) -> np.ndarray:
+    w, x, y, z = p["quat_wxyz"]
+    T = np.eye(4)
+    T[:3, :3] = Rotation.from_quat([x, y, z, w]).as_matrix()
+    T[:3, 3] = p["position"]
+    return T
+
+
+def _drive(start: np.ndarray, end: np.ndarray, r: float) -> np.ndarray:
+    """[point(k)][D(r)]: straight line in the frame of point k, rotation about one fixed axis."""
+    D1 = np.linalg.inv(start) @ end
+    D = np.eye(4)
+    D[:3, :3] = Rotation.from_rotvec(r * Rotation.from_matrix(D1[:3, :3]).as_rotvec()).as_matrix()
+    D[:3, 3] = r * D1[:3, 3]
+    return start @ D
+
+
+def recheck(job: Job, result: Result) -> None:
+    """FK of every returned q reproduces the target to 0.1 mm / 1 mrad; joints within limits."""
+    robot = load_robot(job.robot.id or "")
+    model = build_pinocchio_model(robot.chain, robot.lower, robot.upper, robot.velocity)
+    data = model.createData()
+    tool0 = model.getFrameId("tool0")
+    raw = job.model_dump()
+    frames = [_pose(f) for f in raw["path"]["frames"]]
+    tcp_inv = np.linalg.inv(_pose(raw["tool"]["tcp"]))
+    part = np.array(result.placement.matrix)
+    assert result.trajectory, "a feasible result carries its trajectory"
+    worst_p = worst_r = 0.0
+    for s in result.trajectory:
+        q = np.array(s.q)
+        assert np.all(q >= robot.lower - 1e-9) and np.all(q <= robot.upper + 1e-9), (s.segment, s.r, q)
+        pin.framesForwardKinematics(model, data, q)
+        T = data.oMf[tool0].homogeneous
+        target = part @ _drive(frames[s.segment], frames[s.segment + 1], s.r) @ tcp_inv
+        worst_p = max(worst_p, float(np.linalg.norm(T[:3, 3] - target[:3, 3])))
+        worst_r = max(worst_r, float(Rotation.from_matrix(T[:3, :3].T @ target[:3, :3]).magnitude()))
+    assert worst_p < 1e-4 and worst_r < 1e-3, (worst_p, worst_r)
+    # The trajectory covers the whole path, end to end.
+    assert result.trajectory[0].segment == 0 and result.trajectory[0].r == 0.0
+    assert result.trajectory[-1].segment == len(frames) - 2 and result.trajectory[-1].r == 1.0
+
+
+def test_box_seam_is_feasible_and_certified(results: dict[str, Result]) -> None:
+    job = _job("paper_box_seam")
+    result = _solved(results, "paper_box_seam")
+    assert result.feasible and result.status == "feasible"
+    cert = result.certificate
+    assert cert.passed and cert.branch_consistent and not cert.violations
+    assert cert.min_clearance is not None and cert.min_clearance >= job.collision.safe_distance
+    assert cert.min_joint_margin >= 0.0
+    assert cert.samples_checked >= 200  # 2 mm steps over a 0.5 m seam
+    recheck(job, result)
+
+
+def test_flat_table_keeps_pitch_and_roll_zero_and_is_no_better(results: dict[str, Result]) -> None:
+    free = _solved(results, "paper_box_seam")
+    job = _job("paper_flat_table")
+    flat = _solved(results, "paper_flat_table")
+    assert flat.feasible
+    # User equalities come back exactly (they are removed from the search).
+    assert flat.placement.pitch == 0.0 and flat.placement.roll == 0.0
+    # Constraining the search cannot beat the unconstrained optimum (1e-6 relative slack).
+    assert flat.objective.manipulability >= free.objective.manipulability * (1 - 1e-6)
+    recheck(job, flat)
+
+
+def test_extended_part_moves_away_and_keeps_the_safe_distance(results: dict[str, Result]) -> None:
+    from engine.objective import evaluate
+    from engine.problem import build_problem
+
+    first = _solved(results, "paper_box_seam")
+    job = _job("paper_extended_part")
+    # At the first optimum the extended part collides with the robot (the premise of Fig. 6).
+    problem = build_problem(job)
+    X1 = np.array([first.placement.x, first.placement.y, first.placement.z,
+                   first.placement.roll, first.placement.pitch, first.placement.yaw])
+    at_first = evaluate(problem, X1[None], first.branch.index, exact_below=None)
+    assert float(np.min(at_first.clearance)) < job.collision.safe_distance
+
+    moved = _solved(results, "paper_extended_part")
+    assert moved.feasible
+    sd = job.collision.safe_distance
+    assert moved.certificate.min_clearance >= sd
+    assert all(s.min_distance is None or s.min_distance >= sd for s in moved.trajectory)
+    # The part moved away from the robot: its centre is farther from the robot's base axis.
+    centre = np.array(raw_centre(job) + [1.0])
+    before = np.array(first.placement.matrix) @ centre
+    after = np.array(moved.placement.matrix) @ centre
+    assert np.linalg.norm(after[:3]) > np.linalg.norm(before[:3])
+    recheck(job, moved)
+
+
+def raw_centre(job: Job) -> list[float]:
+    assert job.part.box is not None
+    return list(job.part.box.pose.position)
+
+
+def test_unreachable_path_is_an_honest_infeasible_result(results: dict[str, Result]) -> None:
+    result = _solved(results, "paper_unreachable")
+    assert not result.feasible and result.status == "infeasible"
+    assert not result.certificate.passed
+    kinds = {v.constraint for v in result.diagnosis}
+    assert "reach" in kinds
+    reach = [v for v in result.diagnosis if v.constraint == "reach"]
+    # Each diagnosis names where on the path and by how much.
+    assert all(v.segment is not None and v.r is not None and v.amount > 0 for v in reach)
+    assert result.placement is not None  # what was tried is shown
+    json.loads(result.model_dump_json())  # and the result is valid JSON on the wire
