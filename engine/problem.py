@@ -95,6 +95,20 @@ class Problem:
         s = self.samples if samples is None else samples
         return self.part_poses(X)[:, None] @ s.poses[None] @ self.tcp_inverse
 
+    def coarse(self, max_segments: int) -> Problem:
+        """The same problem sampled on at most ``max_segments`` chords of the path.
+
+        Every k-th frame is kept (the first and last always), with the same quadrature per
+        chord. The objective on the chords approximates the full one closely enough to rank
+        branches and starting points at a fraction of the cost; certification and the final
+        SUMT always use the full path.
+        """
+        K = len(self.frames)
+        if K - 1 <= max_segments:
+            return self
+        keep = np.unique(np.round(np.linspace(0, K - 1, max_segments + 1)).astype(int))
+        return replace(self, samples=quadrature_samples(self.frames[keep], _per_segment(self.samples)))
+
     def subpath(self, first: int, last: int) -> Problem:
         """The same problem on frames ``first..last`` (inclusive, indices into ``self.frames``)."""
         frames = self.frames[first : last + 1]

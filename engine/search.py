@@ -6,14 +6,18 @@ This is what the CLI and the service's workers call (through :func:`engine.solve
 from __future__ import annotations
 
 import time
+
+import numpy as np
 from dataclasses import dataclass, field
 
 from engine.certify import Certificate, certify
+from engine.objective import evaluate
 from engine.problem import Problem
 from engine.sumt import BranchOutcome, ProgressCallback, initial_placements, run_branch
 
 CERTIFY_CANDIDATES = 3
 SCREEN_ITERATIONS = 12
+SCREEN_SEGMENTS = 8
 REFINE_BRANCHES = 3
 
 
@@ -52,8 +56,9 @@ class Solution:
         return "infeasible"
 
 
-def _rank(o: BranchOutcome) -> tuple[bool, float, float]:
-    return (not o.penalty_free, float(o.evaluation.penalty[0]), o.objective)
+def _rank(o: BranchOutcome) -> tuple[bool, float]:
+    """Constraint-satisfying outcomes first, by objective; the others by how far they are off."""
+    return (not o.penalty_free, o.objective if o.penalty_free else float(o.evaluation.penalty[0]))
 
 
 def _screen_rank(o: BranchOutcome) -> float:
@@ -68,13 +73,15 @@ def solve_single(
 
     Every branch region is searched (sec. 7.2: one run per region between singularities), in
     two rounds so the time goes where the optima are: a screening round runs the first SUMT
-    stage for a few iterations on every branch; the full SUMT then continues, warm-started,
+    stage for a few iterations on every branch, on a coarse version of the path (at most
+    ``SCREEN_SEGMENTS`` chords); the full SUMT on the whole path then continues, warm-started,
     on the ``REFINE_BRANCHES`` branches whose screened objective is best (constraint-satisfying
     ones first). Branches left after screening keep their screened result and are reported.
     """
     t0 = time.monotonic()
     robot = problem.robot
     branches = problem.settings.branches or tuple(range(len(robot.ik.branches)))
+    screening = problem.coarse(SCREEN_SEGMENTS)
     screened: list[BranchOutcome] = []
     for i, b in enumerate(branches):
         # Screening gets at most a quarter of the time left, shared by the branches left.
@@ -82,16 +89,25 @@ def solve_single(
         if problem.initial is not None:
             start = problem.initial
         else:
-            start = initial_placements(problem, b, count=1)[0]
+            start = initial_placements(screening, b, count=1)[0]
         name = f"{label}screening branch {b} ({robot.ik.branches[b]})"
-        screened.append(run_branch(problem, b, start, time.monotonic() + share, progress, name,
+        screened.append(run_branch(screening, b, start, time.monotonic() + share, progress, name,
                                    max_stages=1, inner_iterations=SCREEN_ITERATIONS))
-    by_branch = {o.branch: o for o in screened}
     chosen_for_refine = sorted(screened, key=_screen_rank)[:REFINE_BRANCHES]
+    by_branch = {}
+    for o in screened:
+        # Screening numbers are of the coarse path; report every branch on the whole path.
+        o.evaluation = evaluate(problem, o.X[None], o.branch)
+        o.penalty_free = bool(o.evaluation.satisfied(problem.safe_distance)[0])
+        by_branch[o.branch] = o
+    incumbent = min((o.objective for o in screened if o.penalty_free), default=np.inf)
     for i, o in enumerate(chosen_for_refine):
         share = (deadline - time.monotonic()) / (len(chosen_for_refine) - i)
         name = f"{label}branch {o.branch} ({robot.ik.branches[o.branch]})"
-        refined = run_branch(problem, o.branch, o.X, time.monotonic() + share, progress, name)
+        refined = run_branch(problem, o.branch, o.X, time.monotonic() + share, progress, name,
+                             incumbent=incumbent)
+        if refined.penalty_free:
+            incumbent = min(incumbent, refined.objective)
         refined.iterations += o.iterations
         refined.evaluations += o.evaluations
         refined.history = o.history + refined.history

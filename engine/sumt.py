@@ -152,12 +152,18 @@ def run_branch(
     label: str = "",
     max_stages: int = MAX_STAGES,
     inner_iterations: int = INNER_ITERATIONS,
+    incumbent: float = np.inf,
 ) -> BranchOutcome:
     """SUMT (eq. 24) on one IK branch from the placement ``start (6,)``.
 
     Stops when a stage ends with every penalty zero (feasible on the samples, and larger beta
     would not move the minimiser), after ``MAX_STAGES`` stages, or at ``deadline``
     (``time.monotonic()`` seconds), returning the best iterate so far.
+
+    ``incumbent`` is the objective f_m of the best constraint-satisfying placement found so far
+    (on any branch). The exterior penalty function bounds the constrained optimum from below
+    (min F_beta <= f*, and it rises with beta), so a stage ending with F above the incumbent
+    proves this branch cannot win and the run stops there ("pruned").
     """
     variables = problem.variables
     free = variables.free
@@ -213,7 +219,7 @@ def run_branch(
 
         try:
             res = minimize(fun, z, jac=True, method="L-BFGS-B", bounds=bounds, callback=callback,
-                           options={"maxiter": inner_iterations, "ftol": 1e-12, "gtol": 1e-7})
+                           options={"maxiter": inner_iterations, "ftol": 1e-9, "gtol": 1e-5})
             z = np.asarray(res.x)
         except Deadline:
             timed_out = True
@@ -226,6 +232,10 @@ def run_branch(
         counter["evaluations"] += 1
         if ev.satisfied(problem.safe_distance)[0]:
             message = f"constraints met after stage {stage} (beta = {beta:.3g})"
+            break
+        if float(ev.total(beta)[0]) >= incumbent:
+            message = (f"pruned after stage {stage}: penalised objective "
+                       f"{float(ev.total(beta)[0]):.6g} >= best feasible {incumbent:.6g}")
             break
     else:
         message = f"penalties still {float(ev.penalty[0]):.3g} after {max_stages} stages"
