@@ -20,10 +20,19 @@ if TYPE_CHECKING:
 
 
 def solve(problem: Problem, progress: ProgressCallback | None = None) -> Solution:
-    """Solve a numeric problem: SUMT per branch, certificate, subdivision (see engine.search)."""
+    """Solve a numeric problem: SUMT per branch, certificate, subdivision (see engine.search).
+
+    BLAS runs single-threaded for the duration: the engine's linear algebra is on stacks of
+    6x6 matrices, where OpenBLAS's worker threads only add contention (measured: a 40-frame
+    job took 2.7 s with the default threads and 1.4 s with one, on this 2-core machine). The
+    limit is scoped to the call and restored after it.
+    """
+    from threadpoolctl import threadpool_limits
+
     from engine.search import solve_problem
 
-    return solve_problem(problem, progress)
+    with threadpool_limits(limits=1, user_api="blas"):
+        return solve_problem(problem, progress)
 
 
 def solve_job(
