@@ -16,9 +16,9 @@ from engine.problem import Problem
 from engine.sumt import BranchOutcome, ProgressCallback, initial_placements, run_branch
 
 CERTIFY_CANDIDATES = 3
-SCREEN_ITERATIONS = 12
+SCREEN_ITERATIONS = 8
 SCREEN_SEGMENTS = 8
-REFINE_BRANCHES = 3
+REFINE_BRANCHES = 2
 
 
 @dataclass
