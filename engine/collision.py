@@ -527,6 +527,7 @@ class CollisionScene:
         self.part = part
         self.environment = tuple(environment)
         self.cutoff = float(cutoff)
+        self._static_env: Array | None = None
         M = len(self.moving)
         pairs = np.asarray(self_pairs, dtype=np.int64).reshape(-1, 2)
         if pairs.size and (
@@ -647,6 +648,18 @@ class CollisionScene:
         self._res.clear()  # stale min_distance would prune the next BVH traversal
         return float(fn(self._T, self._I, self._req, self._res))
 
+    def _static_environment(self) -> Array:
+        """Exact ``(M, E)`` distances of the base-frame shapes to the environment boxes (cached)."""
+        if self._static_env is None:
+            M, E = len(self.moving), len(self.environment)
+            table = np.full((M, E), math.inf)
+            for mi in np.flatnonzero(self._frame == 0).tolist():
+                for ei in range(E):
+                    rel = self._env_inv[ei] @ self._geom_pose[mi]
+                    table[mi, ei] = self._query(self._fn_env[mi][ei], rel)
+            self._static_env = table
+        return self._static_env
+
     def distances(
         self,
         frames: Array,
@@ -712,6 +725,14 @@ class CollisionScene:
                 lb[n, m, e] = lb2
                 keep = lb2 < thr
                 n, m, e = n[keep], m[keep], e[keep]
+            # Shapes on the base frame never move against the environment: their exact
+            # distances are computed once and reused (a base standing on a floor box would
+            # otherwise cost one coal query per sample).
+            static = self._frame[m] == 0
+            if np.any(static):
+                cached = self._static_environment()
+                lb[n[static], m[static], e[static]] = cached[m[static], e[static]]
+                n, m, e = n[~static], m[~static], e[~static]
             if n.size:
                 rel = self._env_inv[e] @ (Fm[n, m] @ self._geom_pose[m])
                 fns = self._fn_env
