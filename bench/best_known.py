@@ -1,0 +1,210 @@
+"""Best-known objective per bench job: a long multi-start run, stored in ``bench/best_known.json``.
+
+For each job the candidates are
+
+1. ``engine.solve`` with several seeds;
+2. SUMT (``engine.sumt.run_branch``) on every IK branch from each of several initial locations
+   (``engine.sumt.initial_placements``), with a generous deadline;
+3. differential evolution on the engine's branch (large budget, vectorised), and on the branch of
+   the best multi-start result, each polished with L-BFGS-B (batched central differences);
+
+then the best few are polished once more (Nelder-Mead on F, then L-BFGS-B), and the lowest f_m
+(eq. 10) among candidates that pass the engine's certificate is stored as ``{job: {objective, placement, branch, method, date, ...}}``.
+
+Usage: ``python3 bench/best_known.py [--jobs name ...] [--de-budget 40] [--processes 2]``
+(about 2 minutes per job). ``bench/run.py`` reads the JSON.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime as dt
+import json
+import sys
+import time
+from multiprocessing import Pool
+from pathlib import Path
+
+import numpy as np
+from scipy.optimize import differential_evolution, minimize
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from bench.common import (  # noqa: E402
+    BEST_KNOWN,
+    BudgetExhausted,
+    TimedObjective,
+    job_names,
+    load_best_known,
+    load_problem,
+    search_bounds,
+)
+from engine import solve  # noqa: E402
+from engine.certify import certify  # noqa: E402
+from engine.objective import evaluate  # noqa: E402
+from engine.problem import Problem  # noqa: E402
+from engine.sumt import initial_placements, run_branch  # noqa: E402
+
+Candidate = tuple[np.ndarray, int, float, str]  # X (6,), branch, beta, method
+
+
+def fd_lbfgsb(problem: Problem, X: np.ndarray, branch: int, beta: float,
+              maxiter: int = 200) -> np.ndarray:
+    """L-BFGS-B on F from X within the search box, gradient by batched central differences."""
+    v = problem.variables
+    bounds = search_bounds(problem)
+    # Keep the angle box open around the start: the start may sit outside [-pi, pi].
+    z0 = v.reduce(X)
+    lo = np.where(np.isfinite(v.lower[v.free]), bounds[:, 0], z0 - np.pi)
+    hi = np.where(np.isfinite(v.upper[v.free]), bounds[:, 1], z0 + np.pi)
+    scale = None
+
+    def fun(z: np.ndarray) -> tuple[float, np.ndarray]:
+        nonlocal scale
+        h = 1e-6
+        eye = np.eye(len(z)) * h
+        Z = np.concatenate([z[None], z + eye, z - eye])
+        F = evaluate(problem, v.expand(Z), branch).total(beta)
+        if scale is None:
+            scale = max(abs(float(F[0])), 1e-12)
+        F = F / scale
+        return float(F[0]), (F[1:1 + len(z)] - F[1 + len(z):]) / (2 * h)
+
+    res = minimize(fun, np.clip(z0, lo, hi), jac=True, method="L-BFGS-B",
+                   bounds=list(zip(lo, hi)), options={"maxiter": maxiter, "ftol": 1e-14,
+                                                      "gtol": 1e-10})
+    return v.expand(res.x)
+
+
+def nelder_mead(problem: Problem, X: np.ndarray, branch: int, beta: float,
+                maxfev: int = 800) -> np.ndarray:
+    """Nelder-Mead on F from X (robust where F has kinks: penalty edges, the det floor)."""
+    v = problem.variables
+
+    def f(z: np.ndarray) -> float:
+        return float(evaluate(problem, v.expand(z)[None], branch).total(beta)[0])
+
+    res = minimize(f, v.reduce(X), method="Nelder-Mead",
+                   options={"maxfev": maxfev, "xatol": 1e-7, "fatol": 1e-10,
+                            "initial_simplex": None})
+    return v.clip(v.expand(res.x))
+
+
+def de_candidate(problem: Problem, branch: int, beta: float, budget_s: float,
+                 seed: int) -> np.ndarray | None:
+    """Best point of a time-boxed differential evolution on F (larger population)."""
+    obj = TimedObjective(problem, branch, beta, budget_s=budget_s)
+    obj.start()
+    try:
+        differential_evolution(lambda x: obj(np.asarray(x).T), search_bounds(problem),
+                               vectorized=True, updating="deferred", seed=seed, popsize=30,
+                               maxiter=100000, tol=1e-10, polish=False)
+    except BudgetExhausted:
+        pass
+    if obj.best_z is None:
+        return None
+    return problem.variables.expand(obj.best_z)
+
+
+def score(problem: Problem, X: np.ndarray, branch: int) -> tuple[float, float]:
+    """(f_m, penalty) of one placement."""
+    ev = evaluate(problem, X[None], branch)
+    return float(ev.f_m[0]), float(ev.penalty[0])
+
+
+def best_for_job(name: str, de_budget: float = 40.0, seeds: int = 3, starts: int = 4) -> dict:
+    """The long multi-start run of one job; returns its best-known entry."""
+    t0 = time.perf_counter()
+    problem = load_problem(name)
+    cands: list[Candidate] = []
+    engine_sols = []
+    for seed in range(seeds):
+        from dataclasses import replace
+        p = replace(problem, settings=replace(problem.settings, seed=seed, time_limit_s=600.0))
+        sol = solve(p)
+        engine_sols.append(sol)
+        for o in sol.outcomes:
+            cands.append((o.X, o.branch, o.beta, f"engine.solve seed {seed}"))
+    beta_ref = max(o.beta for s in engine_sols for o in s.outcomes)
+    n_branches = len(problem.robot.ik.branches)
+    for b in range(n_branches):
+        for k, X0 in enumerate(initial_placements(problem, b, count=starts)):
+            o = run_branch(problem, b, X0, time.monotonic() + 120.0)
+            cands.append((o.X, b, o.beta, f"SUMT branch {b} start {k}"))
+    eng = engine_sols[0].best
+    de_branches = {eng.branch}
+    ranked = sorted(cands, key=lambda c: _key(problem, c))
+    de_branches.add(ranked[0][1])
+    for b in sorted(de_branches):
+        beta = max(eng.beta, beta_ref) if b == eng.branch else beta_ref
+        X = de_candidate(problem, b, beta, de_budget / len(de_branches), seed=0)
+        if X is not None:
+            cands.append((fd_lbfgsb(problem, X, b, beta), b, beta, f"DE + L-BFGS-B branch {b}"))
+    ranked = sorted(cands, key=lambda c: _key(problem, c))
+    polished: list[Candidate] = []
+    for X, b, beta, method in ranked[:6]:
+        Xp = nelder_mead(problem, X, b, max(beta, beta_ref))
+        Xp = fd_lbfgsb(problem, Xp, b, max(beta, beta_ref))
+        polished.append((Xp, b, beta, method + " + Nelder-Mead + L-BFGS-B polish"))
+    best = None
+    # The certificate decides feasibility (as in engine.search): a candidate may keep a tiny
+    # penalty inside the optimisation margins and still pass on the true limits.
+    for X, b, beta, method in sorted(cands + polished, key=lambda c: score(problem, c[0], c[1])[0]):
+        f_m, _ = score(problem, X, b)
+        if not certify(problem, X, b).passed:
+            continue
+        best = (X, b, f_m, method)
+        break
+    date = dt.datetime.now().astimezone().isoformat(timespec="seconds")
+    elapsed = time.perf_counter() - t0
+    if best is None:
+        return {"objective": None, "placement": None, "branch": None,
+                "method": "no certified candidate", "date": date, "seconds": elapsed}
+    X, b, f_m, method = best
+    return {
+        "objective": f_m,
+        "placement": [float(x) for x in X],
+        "branch": int(b),
+        "method": method,
+        "engine_objective_seed0": eng.objective,
+        "candidates": len(cands) + len(polished),
+        "date": date,
+        "seconds": round(elapsed, 1),
+    }
+
+
+def _key(problem: Problem, c: Candidate) -> tuple[bool, float]:
+    f_m, pen = score(problem, c[0], c[1])
+    return (pen > 0.0, f_m)
+
+
+def _worker(args: tuple[str, float]) -> tuple[str, dict]:
+    name, budget = args
+    entry = best_for_job(name, budget)
+    print(f"{name}: f_m {entry['objective']} ({entry['method']}, {entry['seconds']:.0f} s)",
+          flush=True)
+    return name, entry
+
+
+def main(argv: list[str] | None = None) -> None:
+    """Run the long search for the named (default: all) jobs and update best_known.json."""
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--jobs", nargs="+", default=None)
+    ap.add_argument("--de-budget", type=float, default=40.0, help="DE seconds per job")
+    ap.add_argument("--processes", type=int, default=2)
+    args = ap.parse_args(argv)
+    names = args.jobs or job_names()
+    known = load_best_known()
+    with Pool(args.processes) as pool:
+        for name, entry in pool.imap_unordered(_worker, [(n, args.de_budget) for n in names]):
+            old = known.get(name, {}).get("objective")
+            if entry["objective"] is not None and (old is None or entry["objective"] <= old):
+                known[name] = entry
+            elif old is not None:
+                print(f"{name}: kept the stored {old:.6g} (new run: {entry['objective']})")
+            BEST_KNOWN.write_text(json.dumps(dict(sorted(known.items())), indent=1) + "\n")
+    print(f"wrote {BEST_KNOWN}")
+
+
+if __name__ == "__main__":
+    main()

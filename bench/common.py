@@ -1,0 +1,143 @@
+"""Shared pieces of the placement benchmark: loading jobs, the search space, timed objectives.
+
+The baselines minimise exactly the engine's penalised objective of eq. 24,
+
+    F(z) = f_m(expand(z)) + beta * P(expand(z))      on one IK branch,
+
+with ``beta`` the engine's final penalty weight, over the free placement variables ``z``:
+positions within the job's bounds, angles within theirs or [-pi, pi] where the job leaves them
+unbounded.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
+
+from engine.objective import evaluate  # noqa: E402
+from engine.problem import Problem, build_problem  # noqa: E402
+from schemas.job import Job, parse_job  # noqa: E402
+
+BENCH = Path(__file__).resolve().parent
+JOBS_DIR = BENCH / "jobs"
+BEST_KNOWN = BENCH / "best_known.json"
+#: Placement variable indices that are angles (roll, pitch, yaw).
+ANGLES = (3, 4, 5)
+
+
+def job_names() -> list[str]:
+    """Names (file stems) of every job in ``bench/jobs``, sorted."""
+    return sorted(p.stem for p in JOBS_DIR.glob("*.json"))
+
+
+def load_job(name: str) -> Job:
+    """Parse ``bench/jobs/<name>.json``."""
+    return parse_job((JOBS_DIR / f"{name}.json").read_text())
+
+
+def load_problem(name: str) -> Problem:
+    """The engine's numeric problem of job ``name``."""
+    return build_problem(load_job(name))
+
+
+def search_bounds(problem: Problem) -> np.ndarray:
+    """``(n_free, 2)`` box of the free variables: the job's bounds, [-pi, pi] for open angles."""
+    v = problem.variables
+    lo, hi = v.lower.copy(), v.upper.copy()
+    for i in ANGLES:
+        if not np.isfinite(lo[i]):
+            lo[i] = -np.pi
+        if not np.isfinite(hi[i]):
+            hi[i] = np.pi
+    if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))):
+        raise ValueError("a position variable is unbounded; the baselines need a finite box")
+    free = v.free
+    return np.column_stack([lo[free], hi[free]])
+
+
+def load_best_known() -> dict[str, dict]:
+    """``bench/best_known.json`` as a dict (empty if it does not exist yet)."""
+    if BEST_KNOWN.exists():
+        return json.loads(BEST_KNOWN.read_text())
+    return {}
+
+
+class BudgetExhausted(Exception):
+    """Raised inside the objective when a baseline's time budget is spent."""
+
+
+@dataclass
+class TimedObjective:
+    """The penalised objective F on one branch, batched, recording the best value over time.
+
+    Attributes:
+        problem: the placement problem.
+        branch: IK branch held along the path.
+        beta: penalty weight of eq. 24.
+        budget_s: wall-clock seconds after :meth:`start` at which a call raises
+            :class:`BudgetExhausted` (checked before each batch).
+        target: F value to reach; ``time_to_target`` records when a call first got to it.
+        checkpoints: times (s after start) at which to record the best F so far.
+    """
+
+    problem: Problem
+    branch: int
+    beta: float
+    budget_s: float = float("inf")
+    target: float | None = None
+    checkpoints: tuple[float, ...] = ()
+    t0: float = 0.0
+    best_F: float = float("inf")
+    best_z: np.ndarray | None = None
+    best_f_m: float = float("nan")
+    best_penalty: float = float("nan")
+    time_to_target: float | None = None
+    evaluations: int = 0
+    at_checkpoint: dict[float, float] = field(default_factory=dict)
+
+    def start(self) -> None:
+        """Start the clock."""
+        self.t0 = time.perf_counter()
+
+    def elapsed(self) -> float:
+        """Seconds since :meth:`start`."""
+        return time.perf_counter() - self.t0
+
+    def __call__(self, Z: np.ndarray) -> np.ndarray:
+        """F for free-variable vectors ``Z (B, n_free)``: ``(B,)``."""
+        now = self.elapsed()
+        self._checkpoint(now)
+        if now > self.budget_s:
+            raise BudgetExhausted
+        Z = np.atleast_2d(Z)
+        ev = evaluate(self.problem, self.problem.variables.expand(Z), self.branch)
+        F = ev.total(self.beta)
+        self.evaluations += len(Z)
+        i = int(np.argmin(F))
+        if F[i] < self.best_F:
+            self.best_F = float(F[i])
+            self.best_z = Z[i].copy()
+            self.best_f_m = float(ev.f_m[i])
+            self.best_penalty = float(ev.penalty[i])
+            if self.target is not None and self.time_to_target is None and F[i] <= self.target:
+                self.time_to_target = self.elapsed()
+        return F
+
+    def _checkpoint(self, now: float) -> None:
+        for c in self.checkpoints:
+            if c not in self.at_checkpoint and now >= c:
+                self.at_checkpoint[c] = self.best_F
+
+    def finish(self) -> None:
+        """Record the checkpoints not yet passed with the final best (the run ended earlier)."""
+        for c in self.checkpoints:
+            self.at_checkpoint.setdefault(c, self.best_F)

@@ -1,0 +1,353 @@
+"""Placement benchmark: the engine against differential evolution and random search.
+
+For every job in ``bench/jobs`` (or those named with ``--jobs``):
+
+a. engine: median wall time of ``engine.solve(problem)`` over ``--repeats`` runs, its f_m
+   (eq. 10) and whether the certificate passed;
+b. scipy's ``differential_evolution`` on the SAME objective: on the branch the engine chose,
+   ``F(z) = evaluate(problem, expand(z), branch).total(beta)`` with the engine's final beta,
+   over the box of :func:`bench.common.search_bounds`, vectorised (one batch per generation),
+   seeded, no polish. Reported: the time it first reaches the engine's F within 1 %, the ratio
+   of that time to the engine's median time, and its best F when its budget ends
+   (``--de-factor`` times the engine's time, capped at ``--de-cap`` seconds);
+c. random search: uniform samples in the same box, batches of 256, best F after the engine's
+   time and after the DE budget;
+d. cost of one objective evaluation per path sample: ``evaluate`` on 64 placements near the
+   engine's optimum, divided by 64 x samples, with the job's collision scene and without;
+e. the gap of the engine's f_m to the best-known f_m of ``bench/best_known.json``.
+
+Prints one row per job and writes ``bench/RESULTS.md``. The machine is shared: all figures are
+medians or single runs on a noisy 2-core box; compare runs made together.
+
+Usage: ``python3 bench/run.py [--repeats 5] [--jobs name ...] [--quick] [--no-write]``
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime as dt
+import os
+import platform
+import statistics
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import numpy as np
+from scipy.optimize import differential_evolution
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from bench.common import (  # noqa: E402
+    BENCH,
+    ROOT,
+    BudgetExhausted,
+    TimedObjective,
+    job_names,
+    load_best_known,
+    load_job,
+    search_bounds,
+)
+from engine import solve  # noqa: E402
+from engine.objective import evaluate  # noqa: E402
+from engine.problem import Problem, build_problem  # noqa: E402
+
+MATCH_TOLERANCE = 0.01
+RANDOM_BATCH = 256
+COST_BATCH = 64
+
+
+@dataclass
+class JobFigures:
+    """Every figure of one job's row."""
+
+    name: str
+    robot: str
+    frames: int
+    samples: int
+    collision: bool
+    constraints: str
+    engine_s: float
+    engine_times: list[float]
+    engine_f_m: float
+    engine_F: float
+    branch: int
+    beta: float
+    feasible: bool
+    best_known: float | None
+    de_budget_s: float
+    de_time_to_match_s: float | None
+    de_F: float
+    de_f_m: float
+    de_penalty: float
+    de_evaluations: int
+    rs_F_engine_budget: float
+    rs_F_de_budget: float
+    rs_evaluations: int
+    us_per_sample: float
+    us_per_sample_nocoll: float
+
+    @property
+    def gap_pct(self) -> float | None:
+        if self.best_known is None:
+            return None
+        return 100.0 * (self.engine_f_m - self.best_known) / self.best_known
+
+    @property
+    def ratio(self) -> float | None:
+        if self.de_time_to_match_s is None:
+            return None
+        return self.de_time_to_match_s / self.engine_s
+
+
+def describe_constraints(problem: Problem) -> str:
+    """Short text of the user constraints: fixed variables and finite bounds."""
+    names = ("x", "y", "z", "roll", "pitch", "yaw")
+    v = problem.variables
+    parts = [f"{names[i]}=0" if v.values[i] == 0 else f"{names[i]}={v.values[i]:g}"
+             for i in range(6) if v.fixed[i]]
+    default = {0: (-3.0, 3.0), 1: (-3.0, 3.0), 2: (-2.0, 3.0)}
+    for i in range(6):
+        if v.fixed[i]:
+            continue
+        lo, hi = v.lower[i], v.upper[i]
+        if i in default and (lo, hi) == default[i]:
+            continue
+        if np.isfinite(lo) or np.isfinite(hi):
+            parts.append(f"{names[i]} in [{lo:g}, {hi:g}]")
+    return ", ".join(parts) or "none"
+
+
+def time_engine(problem: Problem, repeats: int) -> tuple[list[float], object]:
+    """Wall times of ``repeats`` solves and the last solution."""
+    times, solution = [], None
+    for _ in range(repeats):
+        t = time.perf_counter()
+        solution = solve(problem)
+        times.append(time.perf_counter() - t)
+    return times, solution
+
+
+def run_de(problem: Problem, branch: int, beta: float, target: float, budget_s: float,
+           seed: int) -> TimedObjective:
+    """Differential evolution on F until it converges or ``budget_s`` is spent."""
+    bounds = search_bounds(problem)
+    obj = TimedObjective(problem, branch, beta, budget_s=budget_s, target=target)
+
+    def F(x: np.ndarray) -> np.ndarray:
+        # scipy hands a vectorised objective x of shape (n_free, population).
+        return obj(np.asarray(x).T)
+
+    obj.start()
+    try:
+        differential_evolution(F, bounds, vectorized=True, updating="deferred", seed=seed,
+                               maxiter=100000, tol=0.0, atol=0.0, polish=False)
+    except BudgetExhausted:
+        pass
+    obj.finish()
+    return obj
+
+
+def run_random(problem: Problem, branch: int, beta: float, engine_s: float, budget_s: float,
+               seed: int) -> TimedObjective:
+    """Uniform random search in the box; best F at the engine's time and at ``budget_s``."""
+    bounds = search_bounds(problem)
+    rng = np.random.default_rng(seed)
+    obj = TimedObjective(problem, branch, beta, budget_s=budget_s, checkpoints=(engine_s,))
+    obj.start()
+    try:
+        while True:
+            obj(rng.uniform(bounds[:, 0], bounds[:, 1], size=(RANDOM_BATCH, len(bounds))))
+    except BudgetExhausted:
+        pass
+    obj.finish()
+    return obj
+
+
+def evaluation_cost(problem: Problem, X: np.ndarray, branch: int, repeats: int = 7) -> float:
+    """Median microseconds per path sample of one batched ``evaluate`` of 64 placements near X."""
+    rng = np.random.default_rng(1)
+    noise = np.concatenate([np.full(3, 0.002), np.full(3, 0.01)])
+    Xs = problem.variables.clip(X + rng.normal(size=(COST_BATCH, 6)) * noise)
+    evaluate(problem, Xs, branch)  # warm caches
+    times = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        evaluate(problem, Xs, branch)
+        times.append(time.perf_counter() - t)
+    return statistics.median(times) / (COST_BATCH * len(problem.samples)) * 1e6
+
+
+def bench_job(name: str, repeats: int, de_factor: float, de_cap: float, best: dict) -> JobFigures:
+    """All figures of one job."""
+    job = load_job(name)
+    problem = build_problem(job)
+    times, sol = time_engine(problem, repeats)
+    engine_s = statistics.median(times)
+    o = sol.best
+    F_engine = float(o.evaluation.total(o.beta)[0])
+    budget = min(de_factor * engine_s, de_cap)
+    print(f"  engine {engine_s:.2f} s (runs {', '.join(f'{t:.2f}' for t in times)}), "
+          f"f_m {o.objective:.5g}, branch {o.branch}, feasible {sol.feasible}; "
+          f"baselines {budget:.1f} s each", flush=True)
+    de = run_de(problem, o.branch, o.beta, F_engine * (1 + MATCH_TOLERANCE), budget, seed=0)
+    rs = run_random(problem, o.branch, o.beta, engine_s, budget, seed=0)
+    us = evaluation_cost(problem, o.X, o.branch)
+    us_nc = evaluation_cost(replace(problem, scene=None), o.X, o.branch)
+    bk = best.get(name, {}).get("objective")
+    return JobFigures(
+        name=name, robot=job.robot.id or "urdf", frames=len(problem.frames),
+        samples=len(problem.samples), collision=problem.scene is not None,
+        constraints=describe_constraints(problem), engine_s=engine_s, engine_times=times,
+        engine_f_m=o.objective, engine_F=F_engine, branch=o.branch, beta=o.beta,
+        feasible=sol.feasible, best_known=bk, de_budget_s=budget,
+        de_time_to_match_s=de.time_to_target, de_F=de.best_F, de_f_m=de.best_f_m,
+        de_penalty=de.best_penalty, de_evaluations=de.evaluations,
+        rs_F_engine_budget=rs.at_checkpoint[engine_s], rs_F_de_budget=rs.best_F,
+        rs_evaluations=rs.evaluations, us_per_sample=us, us_per_sample_nocoll=us_nc,
+    )
+
+
+def fmt(x: float | None, spec: str = ".4g", missing: str = "-") -> str:
+    """Format a number, ``missing`` for None/inf/nan."""
+    if x is None or not np.isfinite(x):
+        return missing
+    return format(x, spec)
+
+
+HEADER = ("job", "robot", "frames", "coll", "constraints", "engine s", "engine f_m",
+          "best-known f_m", "gap %", "DE t-match s", "DE/engine", "DE final F",
+          "RS F @engine t", "RS F @DE t", "us/sample", "us/sample no coll", "feasible")
+
+
+def row(f: JobFigures) -> list[str]:
+    """Table cells of one job."""
+    if f.de_time_to_match_s is None:
+        de_t, ratio = f"> {f.de_budget_s:.1f}", f"> {f.de_budget_s / f.engine_s:.1f}"
+    else:
+        de_t, ratio = f"{f.de_time_to_match_s:.2f}", f"{f.ratio:.1f}"
+    de_final = fmt(f.de_F) + ("" if f.de_penalty == 0 else " (pen)")
+    return [f.name, f.robot, str(f.frames), "on" if f.collision else "off", f.constraints,
+            f"{f.engine_s:.2f}", fmt(f.engine_f_m), fmt(f.best_known), fmt(f.gap_pct, "+.2f"),
+            de_t, ratio, de_final, fmt(f.rs_F_engine_budget), fmt(f.rs_F_de_budget),
+            f"{f.us_per_sample:.1f}", f"{f.us_per_sample_nocoll:.1f}",
+            "yes" if f.feasible else "NO"]
+
+
+def markdown_table(rows: list[list[str]]) -> str:
+    """A GitHub markdown table."""
+    lines = ["| " + " | ".join(HEADER) + " |", "|" + "---|" * len(HEADER)]
+    lines += ["| " + " | ".join(r) + " |" for r in rows]
+    return "\n".join(lines)
+
+
+def machine() -> str:
+    """CPU model and core count."""
+    model = platform.processor() or "?"
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                model = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return f"{model}, {os.cpu_count()} cores, Python {platform.python_version()}"
+
+
+def commit() -> str:
+    """HEAD's short hash, with a note when the engine has uncommitted changes."""
+    def git(*args: str) -> str:
+        return subprocess.run(["git", *args], cwd=ROOT, capture_output=True, text=True).stdout
+    head = git("rev-parse", "--short", "HEAD").strip() or "?"
+    dirty = git("status", "--porcelain", "--", "engine", "schemas").strip()
+    return head + (" + uncommitted engine changes (working tree)" if dirty else "")
+
+
+def write_results(figs: list[JobFigures], args: argparse.Namespace, total_s: float) -> None:
+    """Write ``bench/RESULTS.md``."""
+    now = dt.datetime.now().astimezone().strftime("%Y-%m-%d %H:%M %Z")
+    cmd = "python3 bench/run.py " + " ".join(sys.argv[1:])
+    text = f"""# Placement benchmark: latest figures
+
+- Date: {now}
+- Commit: {commit()}
+- Machine: {machine()} (shared with other work: timings are noisy; compare rows of one run)
+- Command: `{cmd.strip()}` ({args.repeats} engine repeats; full bench took {total_s / 60:.1f} min)
+
+{markdown_table([row(f) for f in figs])}
+
+Columns:
+
+- **engine s**: median wall time of `engine.solve(problem)` (all branches, certificate
+  included; problem building excluded); **engine f_m**: f_m of eq. 10 at the chosen placement.
+- **best-known f_m**: from `bench/best_known.json` (long multi-start run, `bench/best_known.py`);
+  **gap %** = (engine - best-known) / best-known. Target: within 1 %.
+- **DE t-match s**: seconds scipy `differential_evolution` (vectorised, `updating='deferred'`,
+  seed 0, default popsize 15 x n_free, no polish) needs to first reach F <= 1.01 x the engine's F
+  on the same objective `F = f_m + beta P` (engine's branch and final beta); `> b`: not within
+  its budget b = min({args.de_factor:g} x engine s, {args.de_cap:g} s). **DE/engine**: that time /
+  engine s (target >= 10). **DE final F**: its best F at the end of the budget; `(pen)` means
+  that point still carries a penalty (infeasible on the samples).
+- **RS F**: uniform random search in the same box (batches of {RANDOM_BATCH}), best F after the
+  engine's time and after the DE budget.
+- **us/sample**: median wall time of one batched `evaluate` of {COST_BATCH} placements near the
+  optimum divided by {COST_BATCH} x the number of quadrature samples (IK + Jacobian + penalties,
+  with the job's collision scene); **no coll**: the same problem with the scene removed.
+  Target: <= 30 us with collision.
+- **feasible**: the engine's certificate passed (fine re-check of the path).
+
+Targets: engine under 1 s for jobs up to 40 frames with collision; gap within 1 %; DE needs at
+least 10x the engine's time; at most 30 us per sample.
+
+Engine details per job (branch, final beta, DE and random-search evaluation counts, DE's f_m and
+penalty at its best point):
+
+| job | samples | branch | beta | engine runs s | DE evals | DE f_m | DE penalty | RS evals |
+|---|---|---|---|---|---|---|---|---|
+""" + "\n".join(
+        f"| {f.name} | {f.samples} | {f.branch} | {f.beta:.3g} | "
+        f"{', '.join(f'{t:.2f}' for t in f.engine_times)} | {f.de_evaluations} | "
+        f"{fmt(f.de_f_m)} | {fmt(f.de_penalty, '.3g')} | {f.rs_evaluations} |" for f in figs
+    ) + "\n"
+    (BENCH / "RESULTS.md").write_text(text)
+
+
+def main(argv: list[str] | None = None) -> None:
+    """Parse the arguments, run the bench, print the table, write RESULTS.md."""
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--repeats", type=int, default=5, help="engine solves per job (median)")
+    ap.add_argument("--jobs", nargs="+", default=None, help="job names (bench/jobs/*.json stems)")
+    ap.add_argument("--quick", action="store_true",
+                    help="1 repeat, baselines capped at 10 s (for development)")
+    ap.add_argument("--de-factor", type=float, default=30.0,
+                    help="DE / random-search budget as a multiple of the engine's time")
+    ap.add_argument("--de-cap", type=float, default=60.0, help="cap on that budget, seconds")
+    ap.add_argument("--no-write", action="store_true", help="do not write bench/RESULTS.md")
+    args = ap.parse_args(argv)
+    if args.quick:
+        args.repeats, args.de_cap = 1, min(args.de_cap, 10.0)
+    names = args.jobs or job_names()
+    unknown = sorted(set(names) - set(job_names()))
+    if unknown:
+        ap.error(f"unknown job(s) {', '.join(unknown)}; jobs are {', '.join(job_names())}")
+    best = load_best_known()
+    t0 = time.perf_counter()
+    figs = []
+    for name in names:
+        print(f"{name}:", flush=True)
+        figs.append(bench_job(name, args.repeats, args.de_factor, args.de_cap, best))
+        print("  " + " | ".join(f"{h}: {c}" for h, c in zip(HEADER[5:], row(figs[-1])[5:])),
+              flush=True)
+    total = time.perf_counter() - t0
+    print()
+    print(markdown_table([row(f) for f in figs]))
+    print(f"\nbench took {total / 60:.1f} min")
+    if not args.no_write:
+        write_results(figs, args, total)
+        print("wrote bench/RESULTS.md")
+
+
+if __name__ == "__main__":
+    main()
