@@ -301,6 +301,12 @@ Columns:
 Targets: engine under 1 s for jobs up to 40 frames with collision; gap within 1 %; DE needs at
 least 10x the engine's time; at most 30 us per sample.
 
+Reading the DE columns: DE is handed the engine's branch and final beta, so it searches one of
+the robot's 8 IK branches while the engine's time covers all of them (plus the certificate). On
+jobs with 3-4 free variables (flat-table jobs) one DE generation of 45-60 points already lands
+within 1 % of the engine's objective; a DE that had to find the branch too would need about the
+branch count times longer.
+
 Engine details per job (branch, final beta, DE and random-search evaluation counts, DE's f_m and
 penalty at its best point):
 
