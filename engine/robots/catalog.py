@@ -245,14 +245,21 @@ def _segment_distance(p0: Array, p1: Array, q0: Array, q1: Array) -> Array:
     return np.linalg.norm((p0 + d1 * s[:, None]) - (q0 + d2 * t[:, None]), axis=-1)
 
 
+NEAR_ALWAYS = 0.05
+
+
 def self_collision_pairs(
     chain: SerialChain, capsules: tuple[Capsule, ...], lower: Array, upper: Array, samples: int = 4000
 ) -> Array:
     """Capsule pairs to check for self collision, ``(P, 2)``.
 
     Pairs on the same or adjacent link frames are left out (their joint keeps them in contact by
-    construction), and so are pairs that touch in every one of ``samples`` seeded configurations
-    drawn uniformly within the limits: those always touch and would make every pose infeasible.
+    construction), and so are pairs that, over ``samples`` seeded configurations drawn uniformly
+    within the limits, never get more than ``NEAR_ALWAYS`` apart (they always touch, the paper's
+    "link sections always in contact") or keep a constant distance (a capsule centred on the
+    joint axis that moves it, such as a UR upper arm against the base: no joint motion or
+    placement changes that gap, so checking it against the safe distance would only make every
+    placement infeasible).
     """
     rng = np.random.default_rng(20240601)
     q = rng.uniform(lower, upper, size=(samples, chain.n_joints))
@@ -270,7 +277,7 @@ def self_collision_pairs(
             if abs(capsules[i].frame - capsules[j].frame) < 2:
                 continue
             dist = _segment_distance(*ends[i], *ends[j]) - capsules[i].radius - capsules[j].radius
-            if np.any(dist > 0.0):
+            if np.max(dist) > NEAR_ALWAYS and np.ptp(dist) > 1e-3:
                 pairs.append((i, j))
     return np.array(pairs, dtype=int).reshape(-1, 2)
 
