@@ -122,9 +122,8 @@ def initial_placements(problem: Problem, branch: int, count: int = 4) -> Array:
     T = robot.chain.forward(q_all)
     q_b, _ = robot.ik.solve(T, branch)
     ok = np.all(np.isfinite(q_b), axis=-1)
-    if not np.any(ok):
-        q_b, T = q_all, T
-        ok = np.ones(len(q_all), bool)
+    if not np.any(ok):  # the branch is empty for every candidate: start from the raw samples
+        q_b, ok = q_all, np.ones(len(q_all), bool)
     q_b, T = q_b[ok], T[ok]
     measure = np.abs(signed_manipulability(problem, q_b))
     mid = len(problem.frames) // 2
@@ -132,8 +131,6 @@ def initial_placements(problem: Problem, branch: int, count: int = 4) -> Array:
     # [part] = [robot][tool][point(mid)]^-1, eq. 1 solved for the part.
     part = T @ problem.tcp @ inverse(point)
     X = problem.variables.clip(matrix_to_placement(part))
-    if problem.variables.fixed.any() or np.isfinite(problem.variables.lower).any():
-        X = problem.variables.clip(X)
     # Rank: prefer paper candidates, then by the penalised objective of the whole path.
     ev = evaluate(problem, X, branch)
     f_m0 = max(float(np.median(ev.f_m)), 1e-12)
