@@ -34,6 +34,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from engine.joint_space import fill_gaps, fit_turns, limit_violation
+from engine.kinematics.chain import manipulability_measure
 from engine.path import PathSamples
 from engine.problem import Problem
 from engine.transforms import Array
@@ -112,9 +113,8 @@ def joint_trajectory(
 def signed_manipulability(problem: Problem, q: Array, frames: Array | None = None) -> Array:
     """det J (signed, square arms) or sqrt det(J J^T) (redundant arms) for ``q (..., n)``."""
     J = problem.robot.chain.jacobian(q, frames)
-    if J.shape[-1] == 6:
-        return np.linalg.det(J)
-    return np.sqrt(np.maximum(np.linalg.det(J @ np.swapaxes(J, -1, -2)), 0.0))
+    # The sign of det J tells the certificate when the path crosses a singularity.
+    return np.linalg.det(J) if J.shape[-1] == 6 else manipulability_measure(J)
 
 
 def evaluate(
