@@ -1,0 +1,86 @@
+"""Service settings: one pydantic-settings class, read from ``CELLPLACE_*`` environment variables.
+
+Every knob of the service lives here, with its default and unit, so the README's settings table
+and the code cannot drift: the README lists exactly these fields.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Annotated
+
+from pydantic import Field, SecretStr, field_validator
+from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
+
+
+def _default_workers() -> int:
+    return max(1, (os.cpu_count() or 2) - 1)
+
+
+class Settings(BaseSettings):
+    """Service configuration (environment variables ``CELLPLACE_<FIELD>``, case-insensitive)."""
+
+    model_config = SettingsConfigDict(env_prefix="CELLPLACE_", extra="ignore")
+
+    data_dir: Path = Field(
+        default=Path("cellplace-data"),
+        description="Directory of the embedded SQLite database (cellplace.db) and logs.",
+    )
+    database_url: str | None = Field(
+        default=None,
+        description=(
+            "SQLAlchemy URL of the store, e.g. postgresql+psycopg://user@host/db; "
+            "default: sqlite:///<data_dir>/cellplace.db."
+        ),
+    )
+    host: str = Field(default="127.0.0.1", description="Address the API binds to.")
+    port: int = Field(default=8000, ge=0, le=65535, description="TCP port of the API.")
+    workers: int = Field(
+        default_factory=_default_workers,
+        ge=0,
+        le=256,
+        description="Local worker processes started by `cellplace serve` (default: cores - 1, >= 1).",
+    )
+    api_keys: Annotated[list[SecretStr], NoDecode] = Field(
+        default_factory=list,
+        description=(
+            "API keys, comma-separated (CELLPLACE_API_KEYS=key1,key2); each key is a tenant. "
+            "Empty: the service is open (one tenant, 'public') and binds to localhost only."
+        ),
+    )
+    job_time_limit_s: float = Field(
+        default=600.0,
+        gt=0,
+        description="Hard cap on one job's solve time, seconds (a job's own time_limit_s is capped to it).",
+    )
+    lease_s: float = Field(
+        default=15.0,
+        gt=0,
+        description="A running job's lease; a worker renews it every lease_s / 3 and a job whose "
+        "lease ran out (its worker died) is claimed again.",
+    )
+    max_attempts: int = Field(
+        default=3, ge=1, description="Claims of one job before it is failed as a poison job."
+    )
+    poll_interval_s: float = Field(
+        default=0.2, gt=0, description="How often an idle worker looks for a queued job, seconds."
+    )
+    max_body_bytes: int = Field(
+        default=32 * 1024 * 1024,
+        gt=0,
+        description="Largest request body, bytes (enforced while streaming; 413 beyond).",
+    )
+
+    @field_validator("api_keys", mode="before")
+    @classmethod
+    def _comma_separated(cls, value: object) -> object:
+        if isinstance(value, str):
+            return [k.strip() for k in value.split(",") if k.strip()]
+        return value
+
+    def store_url(self) -> str:
+        """The SQLAlchemy URL of the store (SQLite under data_dir unless database_url is set)."""
+        if self.database_url:
+            return self.database_url
+        return f"sqlite:///{(self.data_dir / 'cellplace.db').resolve()}"

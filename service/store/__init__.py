@@ -1,0 +1,24 @@
+"""Durable store of the service: see :mod:`service.store.store`."""
+
+from service.store.records import (
+    Claim,
+    JobRecord,
+    JobStatus,
+    MeshRecord,
+    Page,
+    Progress,
+    RobotRecord,
+)
+from service.store.store import IdempotencyConflict, Store
+
+__all__ = [
+    "Claim",
+    "IdempotencyConflict",
+    "JobRecord",
+    "JobStatus",
+    "MeshRecord",
+    "Page",
+    "Progress",
+    "RobotRecord",
+    "Store",
+]
