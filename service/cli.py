@@ -1,20 +1,38 @@
-"""The ``cellplace`` command line: solve a job file, list the robot catalog.
+"""The ``cellplace`` command line: solve a job file, list the robot catalog, run the service and
+submit jobs to it.
 
-Exit codes of ``cellplace solve``: 0 feasible (or feasible when subdivided), 3 infeasible (the
-diagnosis is printed and written to result.json), 2 invalid input (the message names the field).
+- ``cellplace solve JOB.json``: solve in this process, write DIR/result.json.
+- ``cellplace robots``: the robot catalog.
+- ``cellplace serve``: the HTTP API and local worker processes (:mod:`service.supervisor`).
+- ``cellplace submit JOB.json [--wait]``: send a job to a running service, follow it, write
+  DIR/result.json.
+
+Exit codes of ``solve`` and ``submit --wait``: 0 feasible (or feasible when subdivided),
+3 infeasible (the diagnosis is printed and written to result.json), 2 invalid input (the message
+names the field), 1 any other failure (``submit``: the service cannot be reached, refused the
+key, the job failed in the solver or was cancelled).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from schemas.result import Result
 
 EXIT_FEASIBLE = 0
+EXIT_FAILURE = 1
 EXIT_INVALID = 2
 EXIT_INFEASIBLE = 3
+
+#: ``cellplace submit`` talks to this service unless --url or CELLPLACE_URL says otherwise.
+DEFAULT_URL = "http://127.0.0.1:8000"
 
 
 class _StderrProgress:
@@ -53,7 +71,11 @@ def _solve(args: argparse.Namespace) -> int:
         print(f"error: invalid job: {exc}", file=sys.stderr)
         return EXIT_INVALID
 
-    out = Path(args.out)
+    return _report_result(result, Path(args.out))
+
+
+def _report_result(result: Result, out: Path) -> int:
+    """Write out/result.json, print the summary; the exit code of the result's status."""
     out.mkdir(parents=True, exist_ok=True)
     (out / "result.json").write_text(result.model_dump_json(indent=2))
     p = result.placement
@@ -87,6 +109,256 @@ def _robots(args: argparse.Namespace) -> int:
     return 0
 
 
+# ------------------------------------------------------------------------------------ serve
+
+#: Host names that reach only this machine (an open service may bind to these alone).
+LOOPBACK_NAMES = ("localhost", "localhost.localdomain", "ip6-localhost")
+
+
+def is_loopback(host: str) -> bool:
+    """True when ``host`` (a name or an address) is reachable only from this machine."""
+    import ipaddress
+
+    if host.lower() in LOOPBACK_NAMES:
+        return True
+    try:
+        return ipaddress.ip_address(host.strip("[]")).is_loopback
+    except ValueError:
+        return False
+
+
+def _bind(host: str, port: int) -> Any:
+    """A bound TCP socket for the API (bound here, before uvicorn, so ``--port 0`` works and the
+    printed URL names the port actually taken)."""
+    import socket
+
+    family, kind, proto, _, address = socket.getaddrinfo(
+        host.strip("[]"), port, type=socket.SOCK_STREAM
+    )[0]
+    sock = socket.socket(family, kind, proto)
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+    try:
+        sock.bind(address)
+    except OSError:
+        sock.close()
+        raise
+    sock.set_inheritable(True)
+    return sock
+
+
+def _url_of(sock: Any) -> str:
+    import socket
+
+    host, port = sock.getsockname()[:2]
+    return f"http://[{host}]:{port}" if sock.family == socket.AF_INET6 else f"http://{host}:{port}"
+
+
+def _serve(args: argparse.Namespace) -> int:
+    import signal
+
+    import uvicorn
+    from pydantic import ValidationError
+    from sqlalchemy.engine import make_url
+
+    from service.settings import Settings
+    from service.store.store import Store
+    from service.supervisor import Supervisor
+
+    flags = {"host": args.host, "port": args.port, "workers": args.workers,
+             "data_dir": args.data_dir}
+    try:
+        settings = Settings(**{k: v for k, v in flags.items() if v is not None})
+    except ValidationError as exc:
+        first = exc.errors()[0]
+        field = ".".join(str(p) for p in first["loc"])
+        print(f"error: setting {field}: {first['msg']} (flag --{field.replace('_', '-')} or "
+              f"CELLPLACE_{field.upper()})", file=sys.stderr)
+        return EXIT_INVALID
+
+    if not settings.api_keys:
+        print("WARNING: no API keys configured (CELLPLACE_API_KEYS): the service is OPEN, anyone "
+              "who can reach it can submit and read jobs (tenant 'public').", file=sys.stderr)
+        if not is_loopback(settings.host) and not args.allow_open:
+            print(f"error: refusing to bind an open service to {settings.host}, which other "
+                  "machines can reach; set CELLPLACE_API_KEYS, bind to 127.0.0.1, or pass "
+                  "--allow-open", file=sys.stderr)
+            return EXIT_INVALID
+
+    try:
+        sock = _bind(settings.host, settings.port)
+    except OSError as exc:
+        print(f"error: cannot listen on {settings.host}:{settings.port}: {exc.strerror or exc}",
+              file=sys.stderr)
+        return EXIT_FAILURE
+
+    # Until uvicorn takes over the signals (and after it hands them back), SIGTERM / SIGINT
+    # only mark the wish to stop; uvicorn re-raises the one it caught after its shutdown, which
+    # lands here instead of killing the process before the workers are stopped.
+    stop_requested: list[int] = []
+    server: uvicorn.Server | None = None
+
+    def on_signal(signum: int, frame: Any) -> None:
+        stop_requested.append(signum)
+        if server is not None:
+            server.should_exit = True
+
+    previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
+    if settings.database_url is None:
+        settings.data_dir.mkdir(parents=True, exist_ok=True)
+    url = settings.store_url()
+    store = Store(url)
+    supervisor: Supervisor | None = None
+    try:
+        store.migrate()
+        from service.api.app import create_app
+
+        supervisor = Supervisor(settings, settings.workers, store=store)
+        supervisor.start()
+        app = create_app(
+            settings, store, workers_alive=supervisor.alive_count if settings.workers else None
+        )
+        config = uvicorn.Config(app, log_level=os.environ.get("CELLPLACE_LOG_LEVEL", "info").lower(),
+                                timeout_graceful_shutdown=10)
+        server = uvicorn.Server(config)
+        print(f"cellplace: serving on {_url_of(sock)} with {settings.workers} worker process(es); "
+              f"store {make_url(url).render_as_string(hide_password=True)}", flush=True)
+        if not stop_requested:
+            server.run(sockets=[sock])
+    finally:
+        if supervisor is not None:
+            supervisor.stop()
+        sock.close()
+        store.close()
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+    print("cellplace: stopped", file=sys.stderr, flush=True)
+    return EXIT_FEASIBLE if server is None or server.started or stop_requested else EXIT_FAILURE
+
+
+# ----------------------------------------------------------------------------------- submit
+
+#: The job states that end a job (as the API spells them).
+TERMINAL_STATES = ("succeeded", "failed", "cancelled")
+
+
+def _print_problem(problem: Any, what: str) -> None:
+    """Print an RFC 9457 problem body (or whatever the service sent) naming its fields."""
+    if not isinstance(problem, dict):
+        print(f"error: {what}: {problem}", file=sys.stderr)
+        return
+    detail = problem.get("detail") or problem.get("title") or "no detail"
+    print(f"error: {what}: {detail}", file=sys.stderr)
+    for item in problem.get("errors") or []:
+        if isinstance(item, dict):
+            print(f"  - {item.get('field', '')}: {item.get('message', '')}", file=sys.stderr)
+
+
+def _is_invalid_input(problem: Any) -> bool:
+    """A problem about the job itself (a field to fix), not about the service."""
+    if not isinstance(problem, dict):
+        return False
+    kind = str(problem.get("type", ""))
+    return bool(problem.get("errors") or problem.get("field")) or kind.endswith(
+        ("/invalid-job", "/validation-error", "/invalid-json")
+    )
+
+
+def _submit(args: argparse.Namespace) -> int:
+    import httpx
+
+    path = Path(args.job)
+    try:
+        raw = path.read_bytes()
+    except OSError as exc:
+        print(f"error: cannot read job file {path}: {exc.strerror}", file=sys.stderr)
+        return EXIT_INVALID
+    try:
+        json.loads(raw)
+    except ValueError as exc:
+        print(f"error: invalid job: {path} is not JSON: {exc}", file=sys.stderr)
+        return EXIT_INVALID
+
+    base = args.url.rstrip("/")
+    headers = {"Content-Type": "application/json", "Accept": "application/json"}
+    if args.api_key:
+        headers["X-API-Key"] = args.api_key
+    if args.idempotency_key:
+        headers["Idempotency-Key"] = args.idempotency_key
+    try:
+        with httpx.Client(base_url=base, headers=headers, timeout=30.0) as client:
+            response = client.post("/v1/jobs", content=raw)
+            if response.status_code >= 400:
+                return _refused(response)
+            job = response.json()
+            job_id = job["id"]
+            print(f"submitted job {job_id}: {base}/v1/jobs/{job_id}", file=sys.stderr)
+            if not args.wait:
+                print(job_id)
+                return EXIT_FEASIBLE
+            return _follow(client, job_id, Path(args.out), args.quiet, args.timeout)
+    except httpx.HTTPError as exc:
+        print(f"error: cannot talk to the service at {base}: {exc}", file=sys.stderr)
+        return EXIT_FAILURE
+
+
+def _refused(response: Any) -> int:
+    """Report a 4xx/5xx answer to the POST; the exit code it means."""
+    try:
+        body: Any = response.json()
+    except ValueError:
+        body = response.text[:500]
+    if response.status_code in (400, 413, 415, 422):
+        _print_problem(body, "invalid job")
+        return EXIT_INVALID
+    _print_problem(body, f"the service answered {response.status_code}")
+    return EXIT_FAILURE
+
+
+def _follow(client: Any, job_id: str, out: Path, quiet: bool, timeout_s: float | None) -> int:
+    """Poll the job to its end, showing progress; write the result like ``cellplace solve``."""
+    from schemas.result import Result
+
+    t0 = time.monotonic()
+    interval = 0.1
+    last_shown: tuple[Any, ...] | None = None
+    while True:
+        response = client.get(f"/v1/jobs/{job_id}")
+        if response.status_code >= 400:
+            return _refused(response)
+        job = response.json()
+        status = job.get("status")
+        progress = job.get("progress") or {}
+        shown = (status, progress.get("stage"), progress.get("iteration"))
+        if not quiet and shown != last_shown:
+            last_shown = shown
+            best = progress.get("best_objective")
+            best_s = "-" if best is None else f"{best:.6g}"
+            stage = progress.get("stage") or ""
+            print(f"[{time.monotonic() - t0:6.1f}s] {status}"
+                  + (f" {stage}: iteration {progress.get('iteration', 0)}, objective {best_s}"
+                     if stage else ""), file=sys.stderr, flush=True)
+        if status in TERMINAL_STATES:
+            break
+        if timeout_s is not None and time.monotonic() - t0 > timeout_s:
+            print(f"error: job {job_id} still {status} after {timeout_s:g} s (it goes on; "
+                  f"cancel it with POST /v1/jobs/{job_id}/cancel)", file=sys.stderr)
+            return EXIT_FAILURE
+        time.sleep(interval)
+        interval = min(1.0, interval * 1.5)
+
+    if status == "cancelled":
+        print(f"error: job {job_id} was cancelled", file=sys.stderr)
+        return EXIT_FAILURE
+    if status == "failed":
+        problem = job.get("error")
+        _print_problem(problem, f"job {job_id} failed")
+        return EXIT_INVALID if _is_invalid_input(problem) else EXIT_FAILURE
+    response = client.get(f"/v1/jobs/{job_id}/result")
+    if response.status_code >= 400:
+        return _refused(response)
+    return _report_result(Result.model_validate(response.json()), out)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="cellplace", description="Optimal part placement for path-specific robot operations."
@@ -100,6 +372,36 @@ def build_parser() -> argparse.ArgumentParser:
     r = sub.add_parser("robots", help="list the robot catalog")
     r.add_argument("--json", action="store_true", help="machine-readable output")
     r.set_defaults(func=_robots)
+
+    sv = sub.add_parser(
+        "serve", help="run the HTTP API and local worker processes",
+        description="Run the HTTP API with local worker processes; settings from CELLPLACE_* "
+        "environment variables, overridden by these flags.",
+    )
+    sv.add_argument("--host", default=None, help="address to bind (default 127.0.0.1)")
+    sv.add_argument("--port", type=int, default=None, help="TCP port (default 8000; 0: any free)")
+    sv.add_argument("--workers", type=int, default=None,
+                    help="worker processes (default: cores - 1, at least 1; 0: API only)")
+    sv.add_argument("--data-dir", default=None, help="directory of the SQLite store and logs")
+    sv.add_argument("--allow-open", action="store_true",
+                    help="allow binding to a non-loopback address with no API keys configured")
+    sv.set_defaults(func=_serve)
+
+    sb = sub.add_parser("submit", help="send a job to a running service (and wait for it)")
+    sb.add_argument("job", help="job JSON file")
+    sb.add_argument("--url", default=os.environ.get("CELLPLACE_URL", DEFAULT_URL),
+                    help=f"service URL (default: CELLPLACE_URL or {DEFAULT_URL})")
+    sb.add_argument("--api-key", default=os.environ.get("CELLPLACE_API_KEY"),
+                    help="API key (default: CELLPLACE_API_KEY)")
+    sb.add_argument("--wait", action="store_true",
+                    help="follow the job to its end and write DIR/result.json")
+    sb.add_argument("--out", default="out", help="output directory with --wait (default: out)")
+    sb.add_argument("--quiet", action="store_true", help="no progress on stderr")
+    sb.add_argument("--timeout", type=float, default=None,
+                    help="with --wait: give up waiting after this many seconds (exit 1)")
+    sb.add_argument("--idempotency-key", default=None,
+                    help="Idempotency-Key header: a retried submit returns the same job")
+    sb.set_defaults(func=_submit)
     return parser
 
 
