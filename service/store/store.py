@@ -6,12 +6,51 @@ in service/store/migrations (``Store.migrate``). Every read and write is scoped 
 except the worker-side calls (claim, heartbeat, progress, finish), which are fenced by the
 claim's lease token instead: a worker whose lease ran out (it died, or stalled) can no longer
 write, so a re-claimed job ends with exactly one result.
+
+How the two backends are kept honest with one code path:
+
+* PostgreSQL: ``claim_next`` picks its row with ``SELECT ... FOR UPDATE SKIP LOCKED`` inside the
+  transaction that updates it, so concurrent workers pass over each other's rows.
+* SQLite: every transaction that writes starts with ``BEGIN IMMEDIATE`` (it takes the database's
+  write lock up front, waiting up to ``busy_timeout``), so a read-then-write such as a claim is
+  serialised against every other writer; reads use plain ``BEGIN`` and, in WAL mode, never wait
+  for writers. Foreign keys are switched on for every connection (the result cascade needs them).
+* Both: each worker-side ``UPDATE`` carries its own guard (``lease_token = :token AND status =
+  'running'``, or the claimable condition), so a write that lost a race changes no row.
 """
 
 from __future__ import annotations
 
-from datetime import datetime
+import base64
+import binascii
+import hashlib
+import json
+import math
+import os
+import secrets
+import time
+import weakref
+from collections.abc import Iterator, Mapping
+from contextlib import contextmanager
+from datetime import datetime, timedelta
+from pathlib import Path
 from typing import Any
+
+from sqlalchemy import (
+    ColumnElement,
+    and_,
+    delete,
+    event,
+    func,
+    insert,
+    literal,
+    or_,
+    select,
+    update,
+)
+from sqlalchemy.engine import Connection, Engine, create_engine, make_url
+from sqlalchemy.exc import IntegrityError, SQLAlchemyError
+from sqlalchemy.pool import StaticPool
 
 from service.store.records import (
     Claim,
@@ -22,6 +61,29 @@ from service.store.records import (
     Progress,
     RobotRecord,
 )
+from service.store.tables import (
+    IDEMPOTENCY_KEY_MAX,
+    ROBOT_ID_MAX,
+    TENANT_MAX,
+    UTCDateTime,
+    jobs,
+    meshes,
+    results,
+    robots,
+)
+
+MIGRATIONS_DIR = Path(__file__).resolve().parent / "migrations"
+"""Alembic script directory (shipped as package data)."""
+
+SQLITE_BUSY_TIMEOUT_MS = 15_000
+"""How long a SQLite writer waits for the write lock before ``database is locked``."""
+
+WORKER_LOST_PROBLEM = "https://cellplace.dev/problems/worker-lost"
+"""Problem type of a job failed because its workers kept dying (``max_attempts`` claims)."""
+
+_MIGRATION_LOCK = 0x63656C6C  # "cell": pg_advisory_xact_lock key that serialises migrate()
+_CURSOR_MAX = 200
+_CROCKFORD = "0123456789ABCDEFGHJKMNPQRSTVWXYZ"
 
 
 class IdempotencyConflict(Exception):
@@ -33,25 +95,240 @@ class IdempotencyConflict(Exception):
         self.job_id = job_id
 
 
+class RobotConflict(IdempotencyConflict):
+    """A custom robot id is taken by another document (a kind of :class:`IdempotencyConflict`,
+    so that callers catching that one catch this too)."""
+
+    def __init__(self, robot_id: str) -> None:
+        Exception.__init__(
+            self,
+            f"robot {robot_id!r} exists with another document (name, URDF or links differ); "
+            "give the new robot another id",
+        )
+        self.key = robot_id
+        self.job_id = ""
+        self.robot_id = robot_id
+
+
+def new_ulid() -> str:
+    """A ULID: 48 bits of Unix milliseconds then 80 random bits, 26 Crockford base32 digits.
+
+    Ids sort by creation time (to the millisecond), so ``job_...`` ids read in order in logs.
+    """
+    value = (time.time_ns() // 1_000_000) << 80 | int.from_bytes(secrets.token_bytes(10), "big")
+    digits = []
+    for _ in range(26):
+        digits.append(_CROCKFORD[value & 31])
+        value >>= 5
+    return "".join(reversed(digits))
+
+
+def canonical_json(document: Any) -> str:
+    """The JSON text hashed for idempotency: sorted keys, no spaces, no NaN/Infinity."""
+    return json.dumps(
+        document, sort_keys=True, separators=(",", ":"), ensure_ascii=False, allow_nan=False
+    )
+
+
+def canonical_sha256(document: Any) -> str:
+    """sha256 (hex) of :func:`canonical_json`."""
+    return hashlib.sha256(canonical_json(document).encode("utf-8")).hexdigest()
+
+
+def _check_length(field: str, value: str | None, most: int) -> None:
+    if value is not None and len(value) > most:
+        raise ValueError(f"{field}: at most {most} characters; got {len(value)}")
+
+
+def _encode_cursor(created_at: datetime, job_id: str) -> str:
+    raw = f"{created_at.isoformat()}|{job_id}".encode("ascii")
+    return base64.urlsafe_b64encode(raw).decode("ascii").rstrip("=")
+
+
+def _decode_cursor(cursor: str) -> tuple[datetime, str]:
+    """(created_at, id) of the last job of the previous page; ValueError when malformed."""
+    problem = ValueError("cursor: not a cursor of this listing (pass next_cursor as given)")
+    if not cursor or len(cursor) > _CURSOR_MAX:
+        raise problem
+    try:
+        padded = cursor + "=" * (-len(cursor) % 4)
+        text = base64.b64decode(padded, altchars=b"-_", validate=True).decode("ascii")
+        when, sep, job_id = text.partition("|")
+        created_at = datetime.fromisoformat(when)
+    except (binascii.Error, UnicodeDecodeError, ValueError) as exc:
+        raise problem from exc
+    if not sep or created_at.tzinfo is None or not job_id.startswith("job_"):
+        raise problem
+    return created_at, job_id
+
+
+def _finite_or_none(value: float | None) -> float | None:
+    return value if value is not None and math.isfinite(value) else None
+
+
+def _job_record(row: Mapping[str, Any]) -> JobRecord:
+    spec = row["spec"]
+    return JobRecord(
+        id=row["id"],
+        tenant=row["tenant"],
+        status=JobStatus(row["status"]),
+        name=row["name"],
+        robot_id=row["robot_id"],
+        spec=json.loads(spec) if isinstance(spec, str) else spec,
+        spec_sha256=row["spec_sha256"],
+        idempotency_key=row["idempotency_key"],
+        created_at=row["created_at"],
+        updated_at=row["updated_at"],
+        started_at=row["started_at"],
+        finished_at=row["finished_at"],
+        attempts=row["attempts"],
+        cancel_requested=bool(row["cancel_requested"]),
+        progress=Progress(
+            stage=row["progress_stage"],
+            fraction=row["progress_fraction"],
+            iteration=row["progress_iteration"],
+            best_objective=row["progress_best"],
+        ),
+        error=row["error"],
+        feasible=None if row["feasible"] is None else bool(row["feasible"]),
+    )
+
+
+def _mesh_record(row: Mapping[str, Any]) -> MeshRecord:
+    bbox = row["bbox"]
+    return MeshRecord(
+        id=row["id"],
+        tenant=row["tenant"],
+        sha256=row["sha256"],
+        format=row["format"],
+        units=row["units"],
+        triangles=row["triangles"],
+        bbox_min=tuple(bbox["min"]),  # type: ignore[arg-type]
+        bbox_max=tuple(bbox["max"]),  # type: ignore[arg-type]
+        size_bytes=row["size_bytes"],
+        created_at=row["created_at"],
+    )
+
+
+def _robot_record(row: Mapping[str, Any]) -> RobotRecord:
+    return RobotRecord(
+        id=row["id"],
+        tenant=row["tenant"],
+        name=row["name"],
+        urdf=row["urdf"],
+        base_link=row["base_link"],
+        tip_link=row["tip_link"],
+        summary=row["summary"],
+        created_at=row["created_at"],
+    )
+
+
+def _configure_sqlite(engine: Engine, *, in_memory: bool) -> None:
+    """Pragmas on every new connection, and transactions begun by us, not by pysqlite."""
+
+    @event.listens_for(engine, "connect")
+    def _on_connect(dbapi_connection: Any, _record: Any) -> None:
+        # pysqlite's own implicit BEGIN would hide ours; SQLAlchemy's "begin" event emits it.
+        dbapi_connection.isolation_level = None
+        cursor = dbapi_connection.cursor()
+        try:
+            cursor.execute(f"PRAGMA busy_timeout = {SQLITE_BUSY_TIMEOUT_MS}")
+            cursor.execute("PRAGMA foreign_keys = ON")
+            if not in_memory:
+                cursor.execute("PRAGMA journal_mode = WAL")
+                # In WAL mode NORMAL loses no committed transaction when the process dies
+                # (kill -9); only a power cut may drop the last ones.
+                cursor.execute("PRAGMA synchronous = NORMAL")
+        finally:
+            cursor.close()
+
+    @event.listens_for(engine, "begin")
+    def _on_begin(connection: Connection) -> None:
+        writes = connection.get_execution_options().get("cellplace_writes", False)
+        connection.exec_driver_sql("BEGIN IMMEDIATE" if writes else "BEGIN")
+
+
 class Store:
     """Durable store of the service (see the module docstring)."""
 
     def __init__(self, url: str) -> None:
         """Connect (lazily) to ``url``; call :meth:`migrate` once before use."""
-        raise NotImplementedError
+        parsed = make_url(url)
+        backend = parsed.get_backend_name()
+        kwargs: dict[str, Any] = {}
+        if backend == "sqlite":
+            database = parsed.database or ""
+            in_memory = database in ("", ":memory:") or "mode=memory" in database
+            connect_args: dict[str, Any] = {
+                "timeout": SQLITE_BUSY_TIMEOUT_MS / 1000,
+                "check_same_thread": False,
+            }
+            if in_memory:
+                kwargs["poolclass"] = StaticPool  # one connection, or each sees its own database
+            else:
+                Path(database).expanduser().parent.mkdir(parents=True, exist_ok=True)
+            kwargs["connect_args"] = connect_args
+        elif backend == "postgresql":
+            kwargs.update(pool_pre_ping=True, pool_size=5, max_overflow=15)
+            if "connect_timeout" not in parsed.query:
+                kwargs["connect_args"] = {"connect_timeout": 10}
+        else:
+            raise ValueError(
+                f"database URL {parsed.render_as_string(hide_password=True)!r}: the store runs "
+                "on sqlite (sqlite:///path/cellplace.db) or postgresql "
+                "(postgresql+psycopg://user@host/db)"
+            )
+        self.url = parsed
+        self.backend = backend
+        self._engine = create_engine(parsed, **kwargs)
+        if backend == "sqlite":
+            _configure_sqlite(self._engine, in_memory=in_memory)
+        self._writer = self._engine.execution_options(cellplace_writes=True)
+
+        # A worker process forked from a process that used the store must not share its
+        # connections: forget them in the child (without closing the parent's).
+        ref = weakref.ref(self)
+
+        def _forget_pool_in_child() -> None:
+            store = ref()
+            if store is not None:
+                store._engine.dispose(close=False)
+
+        os.register_at_fork(after_in_child=_forget_pool_in_child)
+
+    @contextmanager
+    def _transaction(self, *, writes: bool) -> Iterator[Connection]:
+        """One transaction: committed when the block ends, rolled back when it raises."""
+        with (self._writer if writes else self._engine).begin() as connection:
+            yield connection
 
     # -- lifecycle -------------------------------------------------------------------------
     def migrate(self) -> None:
         """Create or upgrade the schema to the newest migration (idempotent)."""
-        raise NotImplementedError
+        from alembic import command
+        from alembic.config import Config
+
+        config = Config()
+        config.set_main_option("script_location", str(MIGRATIONS_DIR))
+        with self._transaction(writes=True) as connection:
+            if self.backend == "postgresql":
+                # Processes starting together (serve + workers) migrate one after the other.
+                connection.exec_driver_sql(f"SELECT pg_advisory_xact_lock({_MIGRATION_LOCK})")
+            config.attributes["connection"] = connection
+            command.upgrade(config, "head")
 
     def ping(self) -> bool:
         """True when the database answers (for /readyz)."""
-        raise NotImplementedError
+        try:
+            with self._engine.connect() as connection:
+                connection.exec_driver_sql("SELECT 1")
+        except (SQLAlchemyError, OSError):
+            return False
+        return True
 
     def close(self) -> None:
         """Dispose of the connection pool."""
-        raise NotImplementedError
+        self._engine.dispose()
 
     # -- jobs (API side, tenant-scoped) ------------------------------------------------------
     def create_job(
@@ -68,11 +345,71 @@ class Store:
         With an idempotency key already used by this tenant: the same spec (by sha256 of its
         canonical JSON) returns the existing job and created=False; another spec raises
         :class:`IdempotencyConflict`. Safe under concurrent identical requests.
+
+        Raises:
+            ValueError: a tenant or idempotency key longer than the store keeps (255), or a
+                spec with NaN or Infinity (not JSON).
         """
-        raise NotImplementedError
+        _check_length("tenant", tenant, TENANT_MAX)
+        _check_length("idempotency_key", idempotency_key, IDEMPOTENCY_KEY_MAX)
+        spec_text = json.dumps(spec, allow_nan=False)
+        spec_sha256 = canonical_sha256(spec)
+        now = utcnow()
+        row: dict[str, Any] = {
+            "id": "job_" + new_ulid(),
+            "tenant": tenant,
+            "status": JobStatus.QUEUED.value,
+            "name": name,
+            "robot_id": robot_id,
+            "spec": spec_text,
+            "spec_sha256": spec_sha256,
+            "idempotency_key": idempotency_key,
+            "created_at": now,
+            "updated_at": now,
+            "started_at": None,
+            "finished_at": None,
+            "attempts": 0,
+            "cancel_requested": False,
+            "progress_stage": None,
+            "progress_fraction": 0.0,
+            "progress_iteration": 0,
+            "progress_best": None,
+            "error": None,
+            "feasible": None,
+        }
+        if idempotency_key is None:
+            with self._transaction(writes=True) as connection:
+                connection.execute(insert(jobs).values(row))
+            return _job_record({**row, "spec": json.loads(spec_text)}), True
+
+        by_key = (jobs.c.tenant == tenant) & (jobs.c.idempotency_key == idempotency_key)
+        existing = self._first_job(by_key)
+        if existing is None:
+            try:
+                with self._transaction(writes=True) as connection:
+                    found = connection.execute(select(jobs).where(by_key)).mappings().first()
+                    if found is None:
+                        connection.execute(insert(jobs).values(row))
+                        return _job_record({**row, "spec": json.loads(spec_text)}), True
+                    existing = _job_record(found)
+            except IntegrityError:
+                # Another request with the same key inserted first (PostgreSQL lets both
+                # reach the unique index); theirs is the job.
+                existing = self._first_job(by_key)
+                if existing is None:
+                    raise
+        if existing.spec_sha256 != spec_sha256:
+            raise IdempotencyConflict(idempotency_key, existing.id)
+        return existing, False
+
+    def _first_job(self, where: ColumnElement[bool]) -> JobRecord | None:
+        with self._transaction(writes=False) as connection:
+            row = connection.execute(select(jobs).where(where)).mappings().first()
+        return None if row is None else _job_record(row)
 
     def get_job(self, tenant: str, job_id: str) -> JobRecord | None:
-        raise NotImplementedError
+        """The job, or None when this tenant has no job of that id."""
+        return self._first_job((jobs.c.tenant == tenant) & (jobs.c.id == job_id))
 
     def list_jobs(
         self,
@@ -87,55 +424,271 @@ class Store:
         Raises:
             ValueError: a cursor that does not parse (the API answers 400 naming ``cursor``).
         """
-        raise NotImplementedError
+        if limit < 1:
+            raise ValueError(f"limit: at least 1; got {limit}")
+        query = select(jobs).where(jobs.c.tenant == tenant)
+        if status is not None:
+            query = query.where(jobs.c.status == JobStatus(status).value)
+        if cursor is not None:
+            created_at, job_id = _decode_cursor(cursor)
+            query = query.where(
+                or_(
+                    jobs.c.created_at < created_at,
+                    and_(jobs.c.created_at == created_at, jobs.c.id < job_id),
+                )
+            )
+        query = query.order_by(jobs.c.created_at.desc(), jobs.c.id.desc()).limit(limit + 1)
+        with self._transaction(writes=False) as connection:
+            rows = connection.execute(query).mappings().all()
+        items = [_job_record(row) for row in rows[:limit]]
+        more = len(rows) > limit
+        last = items[-1] if items else None
+        next_cursor = _encode_cursor(last.created_at, last.id) if more and last else None
+        return Page(items=items, next_cursor=next_cursor)
 
     def request_cancel(self, tenant: str, job_id: str) -> JobRecord | None:
         """Cancel: a queued job becomes cancelled at once; a running one gets cancel_requested
         (its worker stops at the next iteration); a terminal one is returned unchanged."""
-        raise NotImplementedError
+        now = utcnow()
+        mine = (jobs.c.tenant == tenant) & (jobs.c.id == job_id)
+        with self._transaction(writes=True) as connection:
+            # Each UPDATE re-checks the status, so a claim that slips in between is seen.
+            cancelled = connection.execute(
+                update(jobs)
+                .where(mine, jobs.c.status == JobStatus.QUEUED.value)
+                .values(
+                    status=JobStatus.CANCELLED.value,
+                    cancel_requested=True,
+                    finished_at=now,
+                    updated_at=now,
+                )
+            )
+            if cancelled.rowcount == 0:
+                connection.execute(
+                    update(jobs)
+                    .where(
+                        mine,
+                        jobs.c.status == JobStatus.RUNNING.value,
+                        jobs.c.cancel_requested.is_(False),
+                    )
+                    .values(cancel_requested=True, updated_at=now)
+                )
+            row = connection.execute(select(jobs).where(mine)).mappings().first()
+        return None if row is None else _job_record(row)
 
     def delete_job(self, tenant: str, job_id: str) -> bool:
         """Delete a job and its result (a running job is cancelled first; its worker's later
         writes are fenced off). False when there was no such job."""
-        raise NotImplementedError
+        with self._transaction(writes=True) as connection:
+            # The result goes with the row (ON DELETE CASCADE); a worker still running it
+            # finds no row for its token, so heartbeat says None and finish writes nothing.
+            deleted = connection.execute(
+                delete(jobs).where(jobs.c.tenant == tenant, jobs.c.id == job_id)
+            )
+        return deleted.rowcount > 0
 
     def get_result(self, tenant: str, job_id: str) -> dict[str, Any] | None:
         """The stored ``schemas.Result`` JSON of a succeeded job, else None."""
-        raise NotImplementedError
+        query = (
+            select(results.c.result)
+            .join(jobs, jobs.c.id == results.c.job_id)
+            .where(jobs.c.tenant == tenant, jobs.c.id == job_id)
+        )
+        with self._transaction(writes=False) as connection:
+            result: dict[str, Any] | None = connection.execute(query).scalar_one_or_none()
+        return result
 
     def count_by_status(self) -> dict[JobStatus, int]:
         """All tenants (for /metrics): jobs per status."""
-        raise NotImplementedError
+        query = select(jobs.c.status, func.count()).group_by(jobs.c.status)
+        with self._transaction(writes=False) as connection:
+            counts = {JobStatus(status): n for status, n in connection.execute(query)}
+        return {status: counts.get(status, 0) for status in JobStatus}
 
     # -- jobs (worker side, fenced by the lease token) --------------------------------------
     def claim_next(self, worker_id: str, lease_s: float, max_attempts: int) -> Claim | None:
         """Atomically take the oldest queued job, or a running one whose lease expired
         (attempts += 1, new token). A job past ``max_attempts`` is failed instead of claimed.
         Two workers never hold the same job (SKIP LOCKED on PostgreSQL, a single UPDATE on
-        SQLite)."""
-        raise NotImplementedError
+        SQLite).
+
+        A running job whose lease expired after a cancel was requested is marked cancelled
+        rather than run again (the user asked it to stop, and its worker is gone).
+        """
+        now = utcnow()
+        claimable = or_(
+            jobs.c.status == JobStatus.QUEUED.value,
+            and_(jobs.c.status == JobStatus.RUNNING.value, jobs.c.lease_expires_at < now),
+        )
+        pick = (
+            select(jobs.c.id, jobs.c.status, jobs.c.attempts, jobs.c.cancel_requested)
+            .where(claimable)
+            .order_by(jobs.c.created_at, jobs.c.id)
+            .limit(1)
+        )
+        if self.backend == "postgresql":
+            pick = pick.with_for_update(skip_locked=True)
+        with self._transaction(writes=True) as connection:
+            while True:
+                candidate = connection.execute(pick).first()
+                if candidate is None:
+                    return None
+                this = (jobs.c.id == candidate.id) & claimable
+                settled = {
+                    "finished_at": now,
+                    "updated_at": now,
+                    "lease_token": None,
+                    "lease_expires_at": None,
+                }
+                if candidate.status == JobStatus.RUNNING.value and candidate.cancel_requested:
+                    connection.execute(
+                        update(jobs).where(this).values(status=JobStatus.CANCELLED.value, **settled)
+                    )
+                    continue
+                if candidate.attempts >= max_attempts:
+                    problem = {
+                        "type": WORKER_LOST_PROBLEM,
+                        "title": "Worker lost",
+                        "detail": (
+                            f"job {candidate.id} was claimed {candidate.attempts} times; "
+                            "its worker died each time"
+                        ),
+                        "attempts": candidate.attempts,
+                    }
+                    connection.execute(
+                        update(jobs)
+                        .where(this)
+                        .values(status=JobStatus.FAILED.value, error=problem, **settled)
+                    )
+                    continue
+                token = secrets.token_urlsafe(24)
+                lease_expires_at = now + timedelta(seconds=lease_s)
+                row = (
+                    connection.execute(
+                        update(jobs)
+                        .where(this)
+                        .values(
+                            status=JobStatus.RUNNING.value,
+                            attempts=jobs.c.attempts + 1,
+                            worker_id=worker_id,
+                            lease_token=token,
+                            lease_expires_at=lease_expires_at,
+                            lease_seconds=lease_s,
+                            started_at=func.coalesce(
+                                jobs.c.started_at, literal(now, UTCDateTime())
+                            ),
+                            updated_at=now,
+                        )
+                        .returning(*jobs.c)
+                    )
+                    .mappings()
+                    .first()
+                )
+                if row is None:  # taken between the pick and the update: look again
+                    continue
+                return Claim(job=_job_record(row), token=token, lease_expires_at=lease_expires_at)
+
+    def _fenced(self, token: str) -> ColumnElement[bool]:
+        return (jobs.c.lease_token == token) & (jobs.c.status == JobStatus.RUNNING.value)
 
     def heartbeat(self, token: str, lease_s: float) -> bool | None:
         """Renew the lease. Returns True to go on, False when cancel was requested, None when
         the claim is lost (lease expired and re-claimed, job deleted): stop, write nothing."""
-        raise NotImplementedError
+        with self._transaction(writes=True) as connection:
+            row = connection.execute(
+                update(jobs)
+                .where(self._fenced(token))
+                .values(
+                    lease_expires_at=utcnow() + timedelta(seconds=lease_s),
+                    lease_seconds=lease_s,
+                )
+                .returning(jobs.c.cancel_requested)
+            ).first()
+        return None if row is None else not row.cancel_requested
 
     def write_progress(self, token: str, progress: Progress) -> bool | None:
-        """Store progress and renew the lease; same return as :meth:`heartbeat`."""
-        raise NotImplementedError
+        """Store progress and renew the lease; same return as :meth:`heartbeat`.
+
+        The lease is renewed by the length last granted (by the claim or the last heartbeat).
+        A fraction is clamped to [0, 1]; a non-finite best objective is stored as None (JSON
+        has no Infinity).
+        """
+        fraction = progress.fraction if math.isfinite(progress.fraction) else 0.0
+        with self._transaction(writes=True) as connection:
+            lease_s = connection.execute(
+                select(jobs.c.lease_seconds).where(self._fenced(token))
+            ).scalar_one_or_none()
+            if lease_s is None:
+                return None
+            now = utcnow()
+            row = connection.execute(
+                update(jobs)
+                .where(self._fenced(token))
+                .values(
+                    progress_stage=progress.stage,
+                    progress_fraction=min(1.0, max(0.0, fraction)),
+                    progress_iteration=int(progress.iteration),
+                    progress_best=_finite_or_none(progress.best_objective),
+                    updated_at=now,
+                    lease_expires_at=now + timedelta(seconds=lease_s),
+                )
+                .returning(jobs.c.cancel_requested)
+            ).first()
+        return None if row is None else not row.cancel_requested
 
     def finish(self, token: str, result: dict[str, Any], feasible: bool) -> bool:
         """Store the result and mark succeeded, in one transaction; False (nothing written)
         when the claim is lost. At most one result per job, ever."""
-        raise NotImplementedError
+        now = utcnow()
+        try:
+            with self._transaction(writes=True) as connection:
+                job_id = connection.execute(
+                    update(jobs)
+                    .where(self._fenced(token))
+                    .values(
+                        status=JobStatus.SUCCEEDED.value,
+                        feasible=feasible,
+                        progress_fraction=1.0,
+                        finished_at=now,
+                        updated_at=now,
+                        lease_token=None,
+                        lease_expires_at=None,
+                    )
+                    .returning(jobs.c.id)
+                ).scalar_one_or_none()
+                if job_id is None:
+                    return False
+                connection.execute(
+                    insert(results).values(job_id=job_id, result=result, created_at=now)
+                )
+        except IntegrityError:
+            # A result exists already: the schema's one-result rule; the flip rolled back.
+            return False
+        return True
+
+    def _terminal(self, token: str, values: dict[str, Any]) -> bool:
+        now = utcnow()
+        with self._transaction(writes=True) as connection:
+            changed = connection.execute(
+                update(jobs)
+                .where(self._fenced(token))
+                .values(
+                    finished_at=now,
+                    updated_at=now,
+                    lease_token=None,
+                    lease_expires_at=None,
+                    **values,
+                )
+            )
+        return changed.rowcount > 0
 
     def fail(self, token: str, error: dict[str, Any]) -> bool:
         """Mark failed with an RFC 9457 problem body; False when the claim is lost."""
-        raise NotImplementedError
+        return self._terminal(token, {"status": JobStatus.FAILED.value, "error": error})
 
     def mark_cancelled(self, token: str) -> bool:
         """The worker stopped on a cancel request; False when the claim is lost."""
-        raise NotImplementedError
+        return self._terminal(token, {"status": JobStatus.CANCELLED.value})
 
     # -- meshes -------------------------------------------------------------------------------
     def put_mesh(
@@ -150,14 +703,53 @@ class Store:
         bbox_max: tuple[float, float, float],
     ) -> tuple[MeshRecord, bool]:
         """Store mesh bytes (already parsed and checked by the caller); same bytes, same id
-        (``mesh_`` + the first 32 hex digits of their sha256). Returns (mesh, created)."""
-        raise NotImplementedError
+        (``mesh_`` + the first 32 hex digits of their sha256). Returns (mesh, created).
+
+        The bytes decide the id: a second upload of the same bytes returns the first record,
+        with the first upload's ``format`` and ``units``.
+        """
+        _check_length("tenant", tenant, TENANT_MAX)
+        sha256 = hashlib.sha256(data).hexdigest()
+        mesh_id = "mesh_" + sha256[:32]
+        existing = self.get_mesh(tenant, mesh_id)
+        if existing is not None:
+            return existing, False
+        row: dict[str, Any] = {
+            "tenant": tenant,
+            "id": mesh_id,
+            "sha256": sha256,
+            "format": format,
+            "units": units,
+            "triangles": int(triangles),
+            "bbox": {"min": [float(v) for v in bbox_min], "max": [float(v) for v in bbox_max]},
+            "size_bytes": len(data),
+            "data": bytes(data),
+            "created_at": utcnow(),
+        }
+        try:
+            with self._transaction(writes=True) as connection:
+                connection.execute(insert(meshes).values(row))
+        except IntegrityError:
+            existing = self.get_mesh(tenant, mesh_id)
+            if existing is None:
+                raise
+            return existing, False
+        return _mesh_record(row), True
 
     def get_mesh(self, tenant: str, mesh_id: str) -> MeshRecord | None:
-        raise NotImplementedError
+        """The mesh's record (no bytes), or None when this tenant has no such mesh."""
+        columns = [c for c in meshes.c if c.name != "data"]
+        query = select(*columns).where(meshes.c.tenant == tenant, meshes.c.id == mesh_id)
+        with self._transaction(writes=False) as connection:
+            row = connection.execute(query).mappings().first()
+        return None if row is None else _mesh_record(row)
 
     def mesh_bytes(self, tenant: str, mesh_id: str) -> bytes | None:
-        raise NotImplementedError
+        """The mesh file as uploaded, or None when this tenant has no such mesh."""
+        query = select(meshes.c.data).where(meshes.c.tenant == tenant, meshes.c.id == mesh_id)
+        with self._transaction(writes=False) as connection:
+            data = connection.execute(query).scalar_one_or_none()
+        return None if data is None else bytes(data)
 
     # -- custom robots --------------------------------------------------------------------------
     def put_robot(
@@ -172,14 +764,57 @@ class Store:
         summary: dict[str, Any],
     ) -> tuple[RobotRecord, bool]:
         """Store a custom robot; the same id with the same document returns the stored one
-        (created=False); the same id with another document raises :class:`IdempotencyConflict`."""
-        raise NotImplementedError
+        (created=False); the same id with another document raises :class:`IdempotencyConflict`.
+
+        The document is (name, urdf, base_link, tip_link); ``summary`` is derived from it and
+        not compared. The conflict raised is :class:`RobotConflict`, an IdempotencyConflict.
+        """
+        _check_length("tenant", tenant, TENANT_MAX)
+        _check_length("robot_id", robot_id, ROBOT_ID_MAX)
+        document_sha256 = canonical_sha256(
+            {"name": name, "urdf": urdf, "base_link": base_link, "tip_link": tip_link}
+        )
+        row: dict[str, Any] = {
+            "tenant": tenant,
+            "id": robot_id,
+            "name": name,
+            "urdf": urdf,
+            "base_link": base_link,
+            "tip_link": tip_link,
+            "summary": summary,
+            "document_sha256": document_sha256,
+            "created_at": utcnow(),
+        }
+        mine = (robots.c.tenant == tenant) & (robots.c.id == robot_id)
+        try:
+            with self._transaction(writes=True) as connection:
+                found = connection.execute(select(robots).where(mine)).mappings().first()
+                if found is None:
+                    connection.execute(insert(robots).values(row))
+        except IntegrityError:
+            with self._transaction(writes=False) as connection:
+                found = connection.execute(select(robots).where(mine)).mappings().first()
+            if found is None:
+                raise
+        if found is None:
+            return _robot_record({**row, "summary": json.loads(json.dumps(summary))}), True
+        if found["document_sha256"] != document_sha256:
+            raise RobotConflict(robot_id)
+        return _robot_record(found), False
 
     def get_robot(self, tenant: str, robot_id: str) -> RobotRecord | None:
-        raise NotImplementedError
+        """The tenant's custom robot, or None."""
+        query = select(robots).where(robots.c.tenant == tenant, robots.c.id == robot_id)
+        with self._transaction(writes=False) as connection:
+            row = connection.execute(query).mappings().first()
+        return None if row is None else _robot_record(row)
 
     def list_robots(self, tenant: str) -> list[RobotRecord]:
-        raise NotImplementedError
+        """The tenant's custom robots, by id."""
+        query = select(robots).where(robots.c.tenant == tenant).order_by(robots.c.id)
+        with self._transaction(writes=False) as connection:
+            rows = connection.execute(query).mappings().all()
+        return [_robot_record(row) for row in rows]
 
 
 def utcnow() -> datetime:
@@ -189,4 +824,4 @@ def utcnow() -> datetime:
     return datetime.now(UTC)
 
 
-__all__ = ["IdempotencyConflict", "Store", "utcnow"]
+__all__ = ["IdempotencyConflict", "RobotConflict", "Store", "utcnow"]
