@@ -1,0 +1,111 @@
+"""Shared fixtures of the service tests: a real store on SQLite and on PostgreSQL.
+
+* ``pg_url`` (session): URL of a fresh PostgreSQL database, ``cellplace_t_<random hex>``, created
+  from a connection to ``test`` at 127.0.0.1:5432 (override with ``CELLPLACE_TEST_PG_URL``) and
+  dropped at the end of the session. It holds the store's schema (migrated once). Without
+  PostgreSQL the tests that use it skip, unless ``CI=true``: then they fail.
+* ``store_url`` (per test, parametrised ``sqlite`` / ``postgresql``): URL of a migrated store
+  with no rows. SQLite: a new file in ``tmp_path``; PostgreSQL: the session database, emptied.
+* ``store``: a :class:`~service.store.Store` on ``store_url``, closed after the test.
+
+Select one backend with ``-k sqlite`` or ``-k postgresql``.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import uuid
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+from sqlalchemy import create_engine
+from sqlalchemy.engine import make_url
+from sqlalchemy.exc import OperationalError
+
+from service.store import Store
+
+PG_ADMIN_URL = os.environ.get(
+    "CELLPLACE_TEST_PG_URL", "postgresql+psycopg://root@127.0.0.1:5432/test"
+)
+"""Where the per-session databases are created from (trust auth, user root, database test)."""
+
+IN_CI = os.environ.get("CI", "").strip().lower() == "true"
+
+STORE_TABLES = ("results", "jobs", "meshes", "robots")
+"""The store's tables, children before parents (the order rows are deleted in)."""
+
+
+@pytest.fixture(scope="session")
+def pg_url() -> Iterator[str]:
+    """A fresh, uniquely named PostgreSQL database with the store's schema, for this session."""
+    admin = create_engine(
+        PG_ADMIN_URL, isolation_level="AUTOCOMMIT", connect_args={"connect_timeout": 5}
+    )
+    try:
+        with admin.connect() as connection:
+            connection.exec_driver_sql("SELECT 1")
+    except OperationalError as exc:
+        admin.dispose()
+        reason = f"PostgreSQL at {PG_ADMIN_URL} is unreachable: {exc.orig}"
+        if IN_CI:
+            pytest.fail(f"{reason} (CI=true: the PostgreSQL tests must run)")
+        pytest.skip(f"{reason} (set CI=true to make this an error)")
+    name = f"cellplace_t_{uuid.uuid4().hex[:16]}"
+    with admin.connect() as connection:
+        connection.exec_driver_sql(f'CREATE DATABASE "{name}"')
+    url = make_url(PG_ADMIN_URL).set(database=name).render_as_string(hide_password=False)
+    try:
+        store = Store(url)
+        store.migrate()
+        store.close()
+        yield url
+    finally:
+        with admin.connect() as connection:
+            connection.exec_driver_sql(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)')
+        admin.dispose()
+
+
+@pytest.fixture(scope="session")
+def _sqlite_template(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A migrated SQLite file, copied for each test (faster than migrating each time)."""
+    path = tmp_path_factory.mktemp("store-template") / "cellplace.db"
+    store = Store(f"sqlite:///{path}")
+    store.migrate()
+    store.close()  # the last connection to close checkpoints the WAL into the file
+    return path
+
+
+def _empty_postgres(url: str) -> None:
+    engine = create_engine(url)
+    try:
+        with engine.begin() as connection:
+            for table in STORE_TABLES:
+                connection.exec_driver_sql(f"DELETE FROM {table}")
+    finally:
+        engine.dispose()
+
+
+@pytest.fixture(params=["sqlite", "postgresql"])
+def store_url(
+    request: pytest.FixtureRequest, tmp_path: Path, _sqlite_template: Path
+) -> str:
+    """URL of a migrated, empty store on each backend."""
+    if request.param == "sqlite":
+        path = tmp_path / "cellplace.db"
+        shutil.copyfile(_sqlite_template, path)
+        return f"sqlite:///{path}"
+    url: str = request.getfixturevalue("pg_url")
+    _empty_postgres(url)
+    return url
+
+
+@pytest.fixture
+def store(store_url: str) -> Iterator[Store]:
+    """A store on ``store_url`` (migrated, empty), closed after the test."""
+    opened = Store(store_url)
+    try:
+        yield opened
+    finally:
+        opened.close()
