@@ -398,3 +398,26 @@ def test_supervisor_restarts_dead_workers_and_kills_an_overdue_one(
     finally:
         supervisor.stop()
     assert supervisor.alive_count() == 0
+
+
+def test_stop_lets_a_running_job_finish_or_gives_it_back(
+    sqlite_store: Store, sqlite_settings: Settings,
+) -> None:
+    store = sqlite_store
+    job = submit(store, flat_table())
+    with Supervisor(sqlite_settings, 1, store=store, drain_s=30.0) as supervisor:
+        wait_status(store, job.id, JobStatus.RUNNING, JobStatus.SUCCEEDED)
+    # stop() returned: the worker finished the job it held before it exited.
+    assert supervisor.alive_count() == 0
+    assert store.get_job(TENANT, job.id).status is JobStatus.SUCCEEDED  # type: ignore[union-attr]
+
+    slow = submit(store, slow_job())
+    with Supervisor(sqlite_settings, 1, store=store, drain_s=0.0) as supervisor:
+        wait_running_with_progress(store, slow.id)
+    # No time to drain: the worker dropped the job, wrote nothing, and the job comes back
+    # to the next worker once its lease runs out.
+    left = store.get_job(TENANT, slow.id)
+    assert left is not None and left.status is JobStatus.RUNNING
+    assert store.get_result(TENANT, slow.id) is None
+    claim = wait_for("the lease to run out", lambda: store.claim_next("next", LEASE_S, 3))
+    assert claim.job.id == slow.id and claim.job.attempts == 2
