@@ -166,7 +166,7 @@ def _finite_or_none(value: float | None) -> float | None:
     return value if value is not None and math.isfinite(value) else None
 
 
-def _job_record(row: Mapping[str, Any]) -> JobRecord:
+def _job_record(row: Mapping[Any, Any]) -> JobRecord:
     spec = row["spec"]
     return JobRecord(
         id=row["id"],
@@ -194,7 +194,7 @@ def _job_record(row: Mapping[str, Any]) -> JobRecord:
     )
 
 
-def _mesh_record(row: Mapping[str, Any]) -> MeshRecord:
+def _mesh_record(row: Mapping[Any, Any]) -> MeshRecord:
     bbox = row["bbox"]
     return MeshRecord(
         id=row["id"],
@@ -210,7 +210,7 @@ def _mesh_record(row: Mapping[str, Any]) -> MeshRecord:
     )
 
 
-def _robot_record(row: Mapping[str, Any]) -> RobotRecord:
+def _robot_record(row: Mapping[Any, Any]) -> RobotRecord:
     return RobotRecord(
         id=row["id"],
         tenant=row["tenant"],
@@ -509,8 +509,9 @@ class Store:
     def claim_next(self, worker_id: str, lease_s: float, max_attempts: int) -> Claim | None:
         """Atomically take the oldest queued job, or a running one whose lease expired
         (attempts += 1, new token). A job past ``max_attempts`` is failed instead of claimed.
-        Two workers never hold the same job (SKIP LOCKED on PostgreSQL, a single UPDATE on
-        SQLite).
+        Two workers never hold the same job (SKIP LOCKED on PostgreSQL; on SQLite the pick and
+        the update run under BEGIN IMMEDIATE, the database's single write lock, and the UPDATE
+        re-checks that the row is still claimable).
 
         A running job whose lease expired after a cancel was requested is marked cancelled
         rather than run again (the user asked it to stop, and its worker is gone).

@@ -88,9 +88,7 @@ def _empty_postgres(url: str) -> None:
 
 
 @pytest.fixture(params=["sqlite", "postgresql"])
-def store_url(
-    request: pytest.FixtureRequest, tmp_path: Path, _sqlite_template: Path
-) -> str:
+def store_url(request: pytest.FixtureRequest, tmp_path: Path, _sqlite_template: Path) -> str:
     """URL of a migrated, empty store on each backend."""
     if request.param == "sqlite":
         path = tmp_path / "cellplace.db"

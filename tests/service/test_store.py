@@ -7,11 +7,12 @@ waits for a clock.
 
 from __future__ import annotations
 
+import multiprocessing
 import threading
 import time
 from collections import Counter
 from collections.abc import Callable
-from datetime import UTC, datetime
+from datetime import UTC, datetime, timedelta
 from typing import Any, TypeVar
 
 import pytest
@@ -55,7 +56,7 @@ def race(workers: int, action: Callable[[int], T]) -> list[T]:
         try:
             barrier.wait()
             out[i] = action(i)
-        except BaseException as exc:  # re-raised in the test's thread below
+        except Exception as exc:  # noqa: BLE001 - re-raised in the test's thread below
             errors.append(exc)
 
     threads = [threading.Thread(target=run, args=(i,)) for i in range(workers)]
@@ -83,7 +84,9 @@ def expire_lease() -> None:
 
 
 # -- schema ------------------------------------------------------------------------------------
-def test_migrate_is_idempotent_and_the_schema_matches_the_tables(store: Store, store_url: str) -> None:
+def test_migrate_is_idempotent_and_the_schema_matches_the_tables(
+    store: Store, store_url: str
+) -> None:
     store.migrate()
     store.migrate()
     engine = create_engine(store_url)
@@ -114,7 +117,7 @@ def test_sqlite_connections_use_wal_foreign_keys_and_a_busy_timeout(tmp_path: An
     with store._engine.connect() as connection:  # the pragmas are per connection
         assert connection.exec_driver_sql("PRAGMA journal_mode").scalar() == "wal"
         assert connection.exec_driver_sql("PRAGMA foreign_keys").scalar() == 1
-        assert connection.exec_driver_sql("PRAGMA busy_timeout").scalar() >= 1000
+        assert int(connection.exec_driver_sql("PRAGMA busy_timeout").scalar_one()) >= 1000
     store.close()
 
 
@@ -137,7 +140,7 @@ def test_job_lifecycle_queued_running_succeeded(store: Store, store_url: str) ->
     assert job.id.startswith("job_") and len(job.id) == 30
     assert job.status is JobStatus.QUEUED and job.attempts == 0 and not job.cancel_requested
     assert job.spec == spec and job.spec_sha256 == canonical_sha256(spec)
-    assert job.created_at.tzinfo is not None and job.created_at.utcoffset().total_seconds() == 0
+    assert job.created_at.tzinfo is not None and job.created_at.utcoffset() == timedelta(0)
     assert store.get_job("acme", job.id) == job
     assert store.get_result("acme", job.id) is None
 
@@ -151,7 +154,9 @@ def test_job_lifecycle_queued_running_succeeded(store: Store, store_url: str) ->
     assert store.write_progress(claim.token, Progress("sumt", 0.25, 7, 3.5)) is True
     running = store.get_job("acme", job.id)
     assert running is not None
-    assert running.progress == Progress(stage="sumt", fraction=0.25, iteration=7, best_objective=3.5)
+    assert running.progress == Progress(
+        stage="sumt", fraction=0.25, iteration=7, best_objective=3.5
+    )
 
     result = {"feasible": True, "objective": 1.25, "placement": {"x": 0.5}}
     assert store.finish(claim.token, result, feasible=True) is True
@@ -213,7 +218,9 @@ def test_same_idempotency_key_and_body_returns_the_same_job(store: Store) -> Non
 
 
 def test_same_idempotency_key_with_another_body_conflicts(store: Store) -> None:
-    first, _ = store.create_job("acme", job_spec(1), name=None, robot_id="ur5e", idempotency_key="k")
+    first, _ = store.create_job(
+        "acme", job_spec(1), name=None, robot_id="ur5e", idempotency_key="k"
+    )
     with pytest.raises(IdempotencyConflict) as info:
         store.create_job("acme", job_spec(2), name=None, robot_id="ur5e", idempotency_key="k")
     assert info.value.job_id == first.id and info.value.key == "k"
@@ -272,8 +279,8 @@ def test_tenant_b_cannot_cancel_a_queued_job_of_a(store: Store) -> None:
 def test_pagination_newest_first_across_pages_with_a_status_filter(store: Store) -> None:
     ids = [create(store, "acme", n) for n in range(7)]
     create(store, "globex", 99)  # another tenant's job never shows
-    for cancelled in ids[1::2]:  # 3 of the 7 become cancelled
-        store.request_cancel("acme", cancelled)
+    for job_id in ids[1::2]:  # 3 of the 7 become cancelled
+        store.request_cancel("acme", job_id)
     records = {job_id: store.get_job("acme", job_id) for job_id in ids}
     newest_first = sorted(ids, key=lambda i: (records[i].created_at, i), reverse=True)  # type: ignore[union-attr]
 
@@ -427,6 +434,33 @@ def test_racing_workers_claim_every_job_exactly_once(store_url: str) -> None:
             store.close()
 
 
+def _drain_in_child(store: Store, worker: str, out: Any) -> None:
+    taken = []
+    while (claim := store.claim_next(worker, lease_s=60, max_attempts=3)) is not None:
+        taken.append(claim.job.id)
+    out.put(taken)
+
+
+def test_worker_processes_forked_from_a_used_store_claim_every_job_exactly_once(
+    store: Store,
+) -> None:
+    # The parent's pool holds a connection when it forks; each child must open its own.
+    ids = {create(store, "acme", n) for n in range(24)}
+    context = multiprocessing.get_context("fork")
+    out = context.Queue()
+    children = [
+        context.Process(target=_drain_in_child, args=(store, f"p{i}", out)) for i in range(3)
+    ]
+    for child in children:
+        child.start()
+    taken = [job_id for _ in children for job_id in out.get(timeout=60)]
+    for child in children:
+        child.join(timeout=60)
+        assert child.exitcode == 0
+    assert sorted(taken) == sorted(ids)
+    assert store.count_by_status()[JobStatus.RUNNING] == 24  # the parent's pool still works
+
+
 def test_racing_finishers_of_one_job_leave_exactly_one_result(store: Store, store_url: str) -> None:
     job_id = create(store)
     claim = store.claim_next("w", lease_s=30, max_attempts=3)
@@ -526,8 +560,13 @@ def test_concurrent_uploads_of_one_mesh_store_it_once(store: Store) -> None:
     outcomes = race(
         6,
         lambda _i: store.put_mesh(
-            "acme", data, format="stl", units="m", triangles=1,
-            bbox_min=(0.0, 0.0, 0.0), bbox_max=(1.0, 1.0, 1.0),
+            "acme",
+            data,
+            format="stl",
+            units="m",
+            triangles=1,
+            bbox_min=(0.0, 0.0, 0.0),
+            bbox_max=(1.0, 1.0, 1.0),
         ),
     )
     assert len({mesh.id for mesh, _ in outcomes}) == 1
