@@ -263,7 +263,12 @@ class JobRun:
                 return
             self._pending = None
             self._last_write = now
-            answer = self.store.write_progress(self.claim.token, report)
+            try:
+                answer = self.store.write_progress(self.claim.token, report)
+            except Exception:  # a database hiccup must not fail the solve; the next write retries
+                log.exception("progress of job %s not written", self.claim.job.id)
+                self._pending = report
+                return
         self._note(answer)
         self._raise_if_stopped()
 
