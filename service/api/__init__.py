@@ -1,0 +1,1 @@
+"""The HTTP API of the service (FastAPI): see :func:`service.api.app.create_app`."""

@@ -1,0 +1,90 @@
+"""Admission of a job: the checks its schema cannot make, done before it is queued.
+
+The schema (:class:`schemas.job.Job`) has already checked shapes, ranges and unit quaternions.
+What it cannot know is the service's state and the engine's view of the job:
+
+* ``robot.id`` is a catalog arm or one of this tenant's robots (``POST /v1/robots``);
+* ``part.mesh_id`` is a mesh this tenant uploaded (``POST /v1/meshes``);
+* the job turns into a numeric problem: a URDF loads, branch indices exist for the robot, and an
+  inline mesh parses. This runs :func:`engine.problem.build_problem` with collision checking
+  off, which resolves the robot and the path without building collision geometry (a few
+  milliseconds; a URDF's self-collision pairs take about 20 ms), plus our own mesh parser for an
+  inline mesh, which is what a worker would do first anyway.
+
+Anything found is a 422 problem naming the field, so a bad job never reaches a worker.
+"""
+
+from __future__ import annotations
+
+from engine.errors import InvalidJob
+from schemas.job import CollisionOptions, Job, RobotRef
+from service.api.problems import ProblemError, invalid_input
+from service.store.store import Store
+
+
+def _refuse(field: str, message: str) -> ProblemError:
+    return invalid_input([{"field": field, "message": message}], what="job")
+
+
+def _known_robots(store: Store, tenant: str) -> list[str]:
+    from engine.robots.catalog import robot_ids
+
+    return robot_ids() + sorted(r.id for r in store.list_robots(tenant))
+
+
+def admit_job(job: Job, tenant: str, store: Store) -> str:
+    """Check ``job`` for ``tenant``; return the robot label to list it under.
+
+    The stored spec stays as the client sent it (a custom robot by id): workers resolve custom
+    robots and meshes from the store themselves (:mod:`service.worker`).
+
+    Raises:
+        ProblemError: 422 naming the field (``robot.id``, ``part.mesh_id``, ``robot.urdf``,
+            ``options.branches``, ``part.mesh.data_base64``, ...).
+    """
+    from engine.problem import build_problem
+    from engine.robots.catalog import robot_ids
+
+    resolved = job
+    ref = job.robot
+    if ref.id is not None and ref.id not in robot_ids():
+        robot = store.get_robot(tenant, ref.id)
+        if robot is None:
+            known = ", ".join(_known_robots(store, tenant))
+            raise _refuse(
+                "robot.id",
+                f"robot '{ref.id}' not found; known: {known}. Add your own with POST /v1/robots",
+            )
+        urdf_ref = RobotRef(
+            urdf=robot.urdf, base_link=robot.base_link, tip_link=robot.tip_link, name=ref.id
+        )
+        resolved = job.model_copy(update={"robot": urdf_ref})
+
+    mesh_id = job.part.mesh_id
+    if mesh_id is not None and store.get_mesh(tenant, mesh_id) is None:
+        raise _refuse(
+            "part.mesh_id",
+            f"mesh '{mesh_id}' not found; upload the file with POST /v1/meshes and use the id it "
+            "returns (meshes belong to the API key that uploaded them)",
+        )
+
+    probe = resolved.model_copy(update={"collision": CollisionOptions(enabled=False)})
+    try:
+        problem = build_problem(probe)
+        if job.collision.enabled and job.part.mesh is not None:
+            _check_inline_mesh(job)
+    except InvalidJob as exc:
+        raise _refuse(exc.field, exc.message) from None
+    return ref.id or ref.name or problem.robot.name or "urdf"
+
+
+def _check_inline_mesh(job: Job) -> None:
+    from engine.mesh import decode_base64, load_mesh
+
+    mesh = job.part.mesh
+    assert mesh is not None
+    data = decode_base64(mesh.data_base64, "part.mesh.data_base64")
+    load_mesh(data, mesh.format, mesh.units, field="part.mesh")
+
+
+__all__ = ["admit_job"]

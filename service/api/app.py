@@ -1,0 +1,133 @@
+"""The FastAPI application of the service: :func:`create_app` builds one from its collaborators.
+
+Nothing happens at import time and nothing is shared between apps: the settings, the store, the
+keys and a Prometheus registry of its own hang off ``app.state`` (:mod:`service.api.context`).
+The ASGI stack, outermost first: Starlette's server-error guard (500 problem), HTTP metrics,
+the streaming body limit (413), then FastAPI's routing, with every error an RFC 9457 problem.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+from fastapi import FastAPI
+from fastapi.openapi.utils import get_openapi
+
+from service.api import health, jobs, meshes, robots
+from service.api.auth import KeyRing
+from service.api.body_limit import BodyLimitMiddleware
+from service.api.context import ServiceContext
+from service.api.metrics import HTTPMetricsMiddleware, ServiceMetrics
+from service.api.problems import PROBLEM_MEDIA_TYPE, install_problem_handlers, problem_responses
+from service.api.resources import ProblemDetails
+from service.settings import Settings
+from service.store.store import Store
+
+#: Version of the HTTP API contract (openapi/openapi.json); the path says the major, /v1.
+API_VERSION = "1.0.0"
+
+DESCRIPTION = """\
+Optimal placement of a part in a robot cell, as a service: submit a job (robot, tool, part,
+tool path, obstacles, bounds), poll it, fetch the placement that lets the robot follow the
+whole path within its joint limits, clear of collisions and as far from singularities as
+possible (Ahmad et al., SUMT on the manipulability objective).
+
+Conventions: SI units (metres, radians, seconds; an uploaded mesh may say `mm`), poses as
+`{"position": [x, y, z], "quat_wxyz": [w, x, y, z]}`, placement angles R = Rz(yaw) Ry(pitch)
+Rx(roll). Every error is an RFC 9457 problem (`application/problem+json`) whose `errors` name
+the offending fields in dotted notation, e.g. `path.frames[3].quat_wxyz`.
+
+Authentication: the `X-API-Key` header; each key is a tenant and sees only its own jobs,
+meshes and robots. A service started without keys is open (one tenant) and binds to localhost.
+Request bodies are limited in size (413 beyond).
+"""
+
+TAGS = [
+    {"name": "jobs", "description": "Placement jobs: submit, follow, fetch the result, cancel."},
+    {"name": "meshes", "description": "Part meshes uploaded once and named in jobs by id."},
+    {"name": "robots", "description": "Catalog arms and custom robots from URDF."},
+    {"name": "operations", "description": "Liveness, readiness and Prometheus metrics."},
+]
+
+
+def create_app(
+    settings: Settings, store: Store, workers_alive: Callable[[], int] | None = None
+) -> FastAPI:
+    """Build the API.
+
+    Args:
+        settings: the service's settings (API keys, body limit, ...).
+        store: the job store, migrated; the app only calls it while serving requests.
+        workers_alive: how many local worker processes are alive, for /readyz; None when this
+            process does not manage workers (readiness then checks the store only).
+
+    Returns:
+        The ASGI application.
+    """
+    app = FastAPI(
+        title="cellplace",
+        version=API_VERSION,
+        description=DESCRIPTION,
+        openapi_tags=TAGS,
+        redirect_slashes=False,
+        redoc_url=None,
+        license_info={"name": "Apache-2.0", "identifier": "Apache-2.0"},
+    )
+    metrics = ServiceMetrics(store)
+    app.state.cellplace = ServiceContext(
+        settings=settings,
+        store=store,
+        keyring=KeyRing(settings.api_keys),
+        metrics=metrics,
+        workers_alive=workers_alive,
+    )
+    install_problem_handlers(app)
+    for module in (jobs, meshes, robots, health):
+        app.include_router(module.router)
+    # add_middleware puts the newest outermost: metrics see the 413s of the body limit too.
+    app.add_middleware(BodyLimitMiddleware, max_body_bytes=settings.max_body_bytes)
+    app.add_middleware(HTTPMetricsMiddleware, metrics=metrics)
+
+    def openapi() -> dict[str, Any]:
+        if app.openapi_schema is None:
+            app.openapi_schema = build_openapi(app)
+        return app.openapi_schema
+
+    app.openapi = openapi  # type: ignore[method-assign]
+    return app
+
+
+def build_openapi(app: FastAPI) -> dict[str, Any]:
+    """FastAPI's OpenAPI document with every error response as a problem.
+
+    FastAPI documents request validation errors as its own ``HTTPValidationError`` JSON; this
+    API answers them as problems, so those entries are rewritten and the unused schemas dropped.
+    """
+    schema = get_openapi(
+        title=app.title,
+        version=app.version,
+        openapi_version=app.openapi_version,
+        description=app.description,
+        routes=app.routes,
+        tags=app.openapi_tags,
+        license_info=app.license_info,
+    )
+    components = schema.setdefault("components", {}).setdefault("schemas", {})
+    if "ProblemDetails" not in components:
+        problem = ProblemDetails.model_json_schema(ref_template="#/components/schemas/{model}")
+        components.update(problem.pop("$defs", {}))
+        components["ProblemDetails"] = problem
+    problem_422 = problem_responses(422)[422]
+    for path_item in schema.get("paths", {}).values():
+        for operation in path_item.values():
+            responses = operation.get("responses", {})
+            entry = responses.get("422")
+            if entry is not None and PROBLEM_MEDIA_TYPE not in entry.get("content", {}):
+                responses["422"] = problem_422
+    for unused in ("HTTPValidationError", "ValidationError"):
+        components.pop(unused, None)
+    return schema
+
+
+__all__ = ["API_VERSION", "build_openapi", "create_app"]

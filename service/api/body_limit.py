@@ -1,0 +1,123 @@
+"""Request body limit, enforced while the body streams in (a pure ASGI middleware).
+
+uvicorn sets no limit on request bodies (DESIGN.md), so without one a client could make the
+service buffer gigabytes. This middleware answers 413 with a problem body:
+
+* at once, without reading anything, when ``Content-Length`` announces more than the limit;
+* as soon as the bytes received exceed the limit, for a chunked body or one whose
+  ``Content-Length`` lied: the application's ``receive`` raises :class:`BodyTooLarge`, whatever
+  the application answers to that is discarded, and the 413 goes out instead. Nothing after the
+  offending chunk is read.
+
+It is a plain ASGI callable rather than Starlette's ``BaseHTTPMiddleware``, which would read
+the body through its own stream and cannot stop a request part-way.
+"""
+
+from __future__ import annotations
+
+import json
+
+from starlette.types import ASGIApp, Message, Receive, Scope, Send
+
+from service.api.problems import PROBLEM_MEDIA_TYPE, problem_body, problem_type
+
+
+class BodyTooLarge(Exception):
+    """Raised from ``receive`` once more than the limit has arrived."""
+
+    def __init__(self, limit: int, received: int) -> None:
+        super().__init__(f"request body over {limit} bytes ({received} received)")
+        self.limit = limit
+        self.received = received
+
+
+def _declared_length(scope: Scope) -> int | None:
+    for name, value in scope.get("headers", ()):
+        if name == b"content-length":
+            try:
+                return int(value)
+            except ValueError:
+                return None
+    return None
+
+
+class BodyLimitMiddleware:
+    """Refuse request bodies over ``max_body_bytes`` with a 413 problem (see module doc)."""
+
+    def __init__(self, app: ASGIApp, max_body_bytes: int) -> None:
+        if max_body_bytes <= 0:
+            raise ValueError(f"max_body_bytes must be positive, got {max_body_bytes}")
+        self.app = app
+        self.max_body_bytes = max_body_bytes
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+        limit = self.max_body_bytes
+        declared = _declared_length(scope)
+        if declared is not None and declared > limit:
+            await self._refuse(scope, send, f"Content-Length is {declared} bytes")
+            return
+
+        received = 0
+        exceeded = False
+        response_started = False
+
+        async def limited_receive() -> Message:
+            nonlocal received, exceeded
+            if exceeded:
+                raise BodyTooLarge(limit, received)
+            message = await receive()
+            if message["type"] == "http.request":
+                received += len(message.get("body", b""))
+                if received > limit:
+                    exceeded = True
+                    raise BodyTooLarge(limit, received)
+            return message
+
+        async def guarded_send(message: Message) -> None:
+            nonlocal response_started
+            if exceeded and not response_started:
+                return  # the application's answer to a body it never got whole; ours replaces it
+            if message["type"] == "http.response.start":
+                response_started = True
+            await send(message)
+
+        try:
+            await self.app(scope, limited_receive, guarded_send)
+        except Exception:
+            if not exceeded:
+                raise
+        if exceeded and not response_started:
+            await self._refuse(scope, send, f"more than {limit} bytes arrived")
+
+    async def _refuse(self, scope: Scope, send: Send, what: str) -> None:
+        path = scope.get("root_path", "") + scope.get("path", "")
+        body = problem_body(
+            path,
+            413,
+            f"request body too large: {what}; at most {self.max_body_bytes} bytes are accepted "
+            "(CELLPLACE_MAX_BODY_BYTES). Upload large meshes once with POST /v1/meshes and "
+            "refer to them by mesh_id",
+            type_=problem_type("body-too-large"),
+            title="Request body too large",
+            extensions={"max_body_bytes": self.max_body_bytes},
+        )
+        payload = json.dumps(body, separators=(",", ":")).encode()
+        await send(
+            {
+                "type": "http.response.start",
+                "status": 413,
+                "headers": [
+                    (b"content-type", PROBLEM_MEDIA_TYPE.encode()),
+                    (b"content-length", str(len(payload)).encode()),
+                    # The rest of the body is not read: the connection cannot be reused.
+                    (b"connection", b"close"),
+                ],
+            }
+        )
+        await send({"type": "http.response.body", "body": payload})
+
+
+__all__ = ["BodyLimitMiddleware", "BodyTooLarge"]

@@ -1,0 +1,373 @@
+"""RFC 9457 problem details: every error the API answers is ``application/problem+json``.
+
+A problem body has ``type`` (a URI naming the kind of problem), ``title`` (the same for every
+problem of that type), ``status`` (the HTTP status), ``detail`` (this occurrence, in words that
+say what exists or what is allowed) and ``instance`` (the request path). Problems about input
+add ``errors: [{field, message}]``, each ``field`` a dotted path with list indices in brackets
+in the job's notation (``path.frames[3].quat_wxyz``), or the name of the query parameter, header
+or form field (``cursor``, ``Idempotency-Key``, ``file``).
+
+The exception handlers installed by :func:`install_problem_handlers` turn everything into
+problems: our own :class:`ProblemError`, Starlette's HTTP errors (404 unknown route, 405 wrong
+method), request validation (422, reusing :func:`schemas.job.validation_errors` for job bodies so
+the API names fields exactly as ``cellplace solve`` does), an unreachable database (503) and, as
+the last resort, a bug (500, logged with its traceback, which never reaches the client).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+from collections.abc import Mapping, Sequence
+from http import HTTPStatus
+from typing import Any
+
+from fastapi import FastAPI, Request
+from fastapi.exceptions import RequestValidationError
+from pydantic import BaseModel, ValidationError
+from starlette.exceptions import HTTPException as StarletteHTTPException
+from starlette.responses import Response
+
+from schemas.job import Job, validation_errors
+
+log = logging.getLogger("cellplace.api")
+
+#: Media type of every error body (RFC 9457 sec. 3).
+PROBLEM_MEDIA_TYPE = "application/problem+json"
+
+#: Base of our problem ``type`` URIs; the same base as the worker's stored job errors.
+PROBLEM_BASE = "https://cellplace.dev/problems/"
+
+
+def problem_type(slug: str) -> str:
+    """The ``type`` URI of one of our problem kinds, e.g. ``problem_type("invalid-job")``."""
+    return PROBLEM_BASE + slug
+
+
+class ProblemError(Exception):
+    """Raise anywhere in a request to answer with a problem.
+
+    Args:
+        status: HTTP status code.
+        detail: what went wrong in this request, naming what exists or what is allowed.
+        slug: the problem kind (``type`` becomes :data:`PROBLEM_BASE` + slug); None: the plain
+            HTTP meaning, ``about:blank`` (RFC 9457 sec. 4.2.1).
+        title: short summary of the kind; default: the HTTP reason phrase.
+        errors: ``[{"field": ..., "message": ...}]`` naming the offending fields.
+        headers: extra response headers (``WWW-Authenticate``, ``Retry-After``, ...).
+        extensions: further members of the body (``job_status``, ``known``, ...).
+    """
+
+    def __init__(
+        self,
+        status: int,
+        detail: str,
+        *,
+        slug: str | None = None,
+        title: str | None = None,
+        errors: Sequence[Mapping[str, str]] | None = None,
+        headers: Mapping[str, str] | None = None,
+        **extensions: Any,
+    ) -> None:
+        super().__init__(detail)
+        self.status = status
+        self.detail = detail
+        self.type = problem_type(slug) if slug else "about:blank"
+        self.title = title or _reason(status)
+        self.errors = [dict(e) for e in errors] if errors is not None else None
+        self.headers = dict(headers or {})
+        self.extensions = extensions
+
+
+def invalid_input(errors: Sequence[Mapping[str, str]], *, what: str = "request") -> ProblemError:
+    """A 422 problem listing the offending fields (the first one is repeated in ``detail``)."""
+    first = errors[0] if errors else {"field": "", "message": "invalid"}
+    where = f"{first['field']}: " if first["field"] else ""
+    more = f" (and {len(errors) - 1} more)" if len(errors) > 1 else ""
+    return ProblemError(
+        422,
+        f"{where}{first['message']}{more}",
+        slug="validation-error",
+        title=f"Invalid {what}",
+        errors=errors,
+    )
+
+
+def _reason(status: int) -> str:
+    try:
+        return HTTPStatus(status).phrase
+    except ValueError:
+        return "Error"
+
+
+def problem_body(
+    request_path: str,
+    status: int,
+    detail: str | None,
+    *,
+    type_: str = "about:blank",
+    title: str | None = None,
+    errors: Sequence[Mapping[str, str]] | None = None,
+    extensions: Mapping[str, Any] | None = None,
+) -> dict[str, Any]:
+    """The JSON object of a problem (members with no value are left out)."""
+    body: dict[str, Any] = {"type": type_, "title": title or _reason(status), "status": status}
+    if detail:
+        body["detail"] = detail
+    body["instance"] = request_path
+    if errors is not None:
+        body["errors"] = [dict(e) for e in errors]
+    for key, value in (extensions or {}).items():
+        body.setdefault(key, value)
+    return body
+
+
+class ProblemResponse(Response):
+    """A JSON response with the problem media type."""
+
+    media_type = PROBLEM_MEDIA_TYPE
+
+    def render(self, content: Any) -> bytes:
+        return json.dumps(
+            content, ensure_ascii=False, allow_nan=False, separators=(",", ":")
+        ).encode()
+
+
+def problem_response(request: Request, exc: ProblemError) -> ProblemResponse:
+    """The response for a raised :class:`ProblemError`."""
+    body = problem_body(
+        _instance(request),
+        exc.status,
+        exc.detail,
+        type_=exc.type,
+        title=exc.title,
+        errors=exc.errors,
+        extensions=exc.extensions,
+    )
+    return ProblemResponse(body, status_code=exc.status, headers=exc.headers)
+
+
+def _instance(request: Request) -> str:
+    return request.scope.get("root_path", "") + request.scope.get("path", "")
+
+
+# ------------------------------------------------------------------------------ OpenAPI
+
+_DESCRIPTIONS = {
+    400: "Bad request: a parameter or body that cannot be read (the problem names it).",
+    401: "Missing or wrong X-API-Key.",
+    404: "No such resource for this API key.",
+    409: "Conflict with the current state (the problem says which).",
+    413: "Request body over the limit (CELLPLACE_MAX_BODY_BYTES).",
+    415: "Unsupported Content-Type for this body.",
+    422: "Invalid input; `errors` names every offending field.",
+    503: "Not ready, or the store is unreachable; retry later.",
+}
+
+
+def problem_responses(*statuses: int, **descriptions: str) -> dict[int | str, dict[str, Any]]:
+    """OpenAPI ``responses`` entries for problem answers (``application/problem+json``).
+
+    Args:
+        statuses: HTTP status codes the operation can answer with a problem.
+        descriptions: ``s404="..."`` overrides the generic description of a status.
+    """
+    out: dict[int | str, dict[str, Any]] = {}
+    for status in statuses:
+        out[status] = {
+            "description": descriptions.get(
+                f"s{status}", _DESCRIPTIONS.get(status, _reason(status))
+            ),
+            "content": {
+                PROBLEM_MEDIA_TYPE: {"schema": {"$ref": "#/components/schemas/ProblemDetails"}}
+            },
+        }
+    return out
+
+
+# ---------------------------------------------------------------------------- validation
+
+
+def dotted_field(loc: Sequence[str | int]) -> str:
+    """``("path", "frames", 3, "quat_wxyz")`` -> ``"path.frames[3].quat_wxyz"``."""
+    text = ""
+    for item in loc:
+        if isinstance(item, int):
+            text += f"[{item}]"
+        else:
+            text += f".{item}" if text else str(item)
+    return text
+
+
+#: Request parts FastAPI puts first in an error location, and how we name them to the client.
+_LOCATIONS = {"query", "header", "path", "cookie", "body"}
+
+
+class _RelocatedErrors:
+    """Pydantic's error list with the request part (``"body"``) dropped from each location, in
+    the shape :func:`schemas.job.validation_errors` reads (it calls ``.errors()``)."""
+
+    def __init__(self, errors: Sequence[Mapping[str, Any]]) -> None:
+        self._errors = [dict(e, loc=tuple(e.get("loc", ()))[1:]) for e in errors]
+
+    def errors(self, include_url: bool = False) -> list[dict[str, Any]]:
+        return self._errors
+
+
+def request_field_errors(
+    errors: Sequence[Mapping[str, Any]], body_model: type[BaseModel] | None
+) -> list[dict[str, str]]:
+    """``[{field, message}]`` of a FastAPI request validation failure.
+
+    Errors in a job body go through :func:`schemas.job.validation_errors`, so that union tags are
+    dropped and messages list the allowed fields, exactly as ``parse_job`` reports them. Errors
+    in query parameters, headers and form fields are named by the parameter.
+    """
+    out: list[dict[str, str]] = []
+    body_errors: list[Mapping[str, Any]] = []
+    for err in errors:
+        loc = tuple(err.get("loc", ()))
+        part = loc[0] if loc and loc[0] in _LOCATIONS else None
+        if err.get("type") == "json_invalid":
+            out.append({"field": "", "message": _json_message(err)})
+        elif part == "body" and len(loc) == 1 and err.get("type") == "missing":
+            out.append({"field": "", "message": "the request body is missing"})
+        elif part == "body" and body_model is Job:
+            body_errors.append(err)
+        else:
+            rest = loc[1:] if part is not None else loc
+            out.append({"field": dotted_field(rest), "message": _plain_message(err)})
+    if body_errors:
+        out.extend(validation_errors(_RelocatedErrors(body_errors)))  # type: ignore[arg-type]
+    return out
+
+
+def _json_message(err: Mapping[str, Any]) -> str:
+    ctx = err.get("ctx") or {}
+    loc = tuple(err.get("loc", ()))
+    where = f" at character {loc[-1]}" if loc and isinstance(loc[-1], int) else ""
+    return f"not valid JSON{where}: {ctx.get('error', err.get('msg', 'decode error'))}"
+
+
+def _plain_message(err: Mapping[str, Any]) -> str:
+    kind, msg = err.get("type", ""), str(err.get("msg", "invalid"))
+    if kind == "missing":
+        return "required, but missing"
+    if kind == "extra_forbidden":
+        return "unknown field"
+    if kind == "value_error" and msg.startswith("Value error, "):
+        return msg[len("Value error, ") :]
+    return msg
+
+
+def _body_model(request: Request) -> type[BaseModel] | None:
+    """The pydantic model of the body of the route that answered (None: not a model body)."""
+    route = request.scope.get("route")
+    field = getattr(route, "body_field", None)
+    annotation = getattr(getattr(field, "field_info", None), "annotation", None)
+    if isinstance(annotation, type) and issubclass(annotation, BaseModel):
+        return annotation
+    return None
+
+
+# ------------------------------------------------------------------------------ handlers
+
+
+async def _on_problem(request: Request, exc: Exception) -> Response:
+    assert isinstance(exc, ProblemError)
+    return problem_response(request, exc)
+
+
+async def _on_http_error(request: Request, exc: Exception) -> Response:
+    assert isinstance(exc, StarletteHTTPException)
+    status = exc.status_code
+    detail: str | None = exc.detail if isinstance(exc.detail, str) else None
+    if detail == _reason(status):
+        detail = None
+    if status == 404 and detail is None:
+        detail = f"no resource at {request.url.path}; the API's routes are listed in /openapi.json"
+    elif status == 405:
+        allowed = (exc.headers or {}).get("Allow", "")
+        detail = f"{request.method} is not allowed on {request.url.path}; allowed: {allowed}"
+    elif status == 400 and detail == "There was an error parsing the body":
+        detail = "the request body could not be read as the declared content type"
+    headers = dict(exc.headers or {})
+    if status in (204, 304):
+        return Response(status_code=status, headers=headers)
+    body = problem_body(_instance(request), status, detail)
+    return ProblemResponse(body, status_code=status, headers=headers)
+
+
+async def _on_validation_error(request: Request, exc: Exception) -> Response:
+    assert isinstance(exc, RequestValidationError)
+    model = _body_model(request)
+    errors = request_field_errors(exc.errors(), model)
+    what = "job" if model is Job else "request"
+    return problem_response(request, invalid_input(errors, what=what))
+
+
+async def _on_pydantic_error(request: Request, exc: Exception) -> Response:
+    """A model built inside a handler rejected client data (should be caught earlier)."""
+    assert isinstance(exc, ValidationError)
+    errors = [
+        {"field": dotted_field(tuple(e["loc"])), "message": _plain_message(e)}
+        for e in exc.errors(include_url=False)
+    ]
+    return problem_response(request, invalid_input(errors))
+
+
+async def _on_store_unavailable(request: Request, exc: Exception) -> Response:
+    log.warning("store unavailable: %s", exc)
+    return problem_response(
+        request,
+        ProblemError(
+            503,
+            "the job store is not reachable right now; retry shortly",
+            slug="store-unavailable",
+            title="Store unavailable",
+            headers={"Retry-After": "1"},
+        ),
+    )
+
+
+async def _on_bug(request: Request, exc: Exception) -> Response:
+    log.error("unhandled error on %s %s", request.method, request.url.path, exc_info=exc)
+    return problem_response(
+        request,
+        ProblemError(
+            500,
+            "the service failed on this request; it has been logged",
+            slug="internal-error",
+            title="Internal server error",
+        ),
+    )
+
+
+def install_problem_handlers(app: FastAPI) -> None:
+    """Make every error of ``app`` an RFC 9457 problem."""
+    from sqlalchemy.exc import OperationalError
+    from sqlalchemy.exc import TimeoutError as PoolTimeout
+
+    app.add_exception_handler(ProblemError, _on_problem)
+    app.add_exception_handler(StarletteHTTPException, _on_http_error)
+    app.add_exception_handler(RequestValidationError, _on_validation_error)
+    app.add_exception_handler(ValidationError, _on_pydantic_error)
+    app.add_exception_handler(OperationalError, _on_store_unavailable)
+    app.add_exception_handler(PoolTimeout, _on_store_unavailable)
+    app.add_exception_handler(Exception, _on_bug)
+
+
+__all__ = [
+    "PROBLEM_BASE",
+    "PROBLEM_MEDIA_TYPE",
+    "ProblemError",
+    "ProblemResponse",
+    "dotted_field",
+    "install_problem_handlers",
+    "invalid_input",
+    "problem_body",
+    "problem_response",
+    "problem_responses",
+    "problem_type",
+    "request_field_errors",
+]

@@ -1,0 +1,187 @@
+"""``/v1/robots``: the catalog arms and this tenant's own robots from URDF."""
+
+from __future__ import annotations
+
+from typing import Annotated, Any
+
+import numpy as np
+from fastapi import APIRouter, Depends, Path, Request, Response
+
+from engine.errors import InvalidJob
+from service.api.auth import Tenant
+from service.api.context import Context, root_path
+from service.api.media_types import require_json
+from service.api.problems import ProblemError, invalid_input, problem_responses
+from service.api.resources import (
+    CustomRobotIn,
+    RobotList,
+    RobotResource,
+    catalog_robot_resource,
+    custom_robot_resource,
+)
+from service.store.store import IdempotencyConflict
+
+router = APIRouter(prefix="/v1/robots", tags=["robots"])
+
+
+@router.get(
+    "",
+    operation_id="listRobots",
+    summary="List the robots this key can use",
+    response_model=RobotList,
+    responses=problem_responses(401, 503),
+)
+def list_robots(ctx: Context, tenant: Tenant) -> RobotList:
+    """The catalog arms (analytic inverse kinematics, published parameters), then this API key's
+    custom robots (URDF, numerical inverse kinematics)."""
+    from engine.robots.catalog import describe, robot_ids
+
+    items = [catalog_robot_resource(describe(rid)) for rid in robot_ids()]
+    items += [custom_robot_resource(r) for r in ctx.store.list_robots(tenant)]
+    return RobotList(items=items)
+
+
+@router.get(
+    "/{robot_id}",
+    operation_id="getRobot",
+    summary="Get a robot: joints, limits, reach",
+    response_model=RobotResource,
+    responses=problem_responses(
+        401, 404, 503, s404="No such robot; the problem lists the known ids."
+    ),
+)
+def get_robot(
+    ctx: Context,
+    tenant: Tenant,
+    robot_id: Annotated[str, Path(description="A catalog id (e.g. `ur5e`) or a custom id.")],
+) -> RobotResource:
+    """A catalog arm or one of this key's robots, with its joints in chain order."""
+    from engine.robots.catalog import describe, robot_ids
+
+    catalog = robot_ids()
+    if robot_id in catalog:
+        return catalog_robot_resource(describe(robot_id))
+    record = ctx.store.get_robot(tenant, robot_id)
+    if record is not None:
+        return custom_robot_resource(record)
+    known = catalog + sorted(r.id for r in ctx.store.list_robots(tenant))
+    raise ProblemError(
+        404,
+        f"robot '{robot_id}' not found; known: {', '.join(known)}",
+        slug="not-found",
+        title="Not found",
+        known=known,
+    )
+
+
+def robot_summary(body: CustomRobotIn) -> dict[str, Any]:
+    """Load the URDF as the engine will and describe it like a catalog arm.
+
+    Raises:
+        ProblemError: 422 naming ``urdf`` (or ``base_link`` / ``tip_link`` when one is not a
+            link of the document), with the loader's reason.
+    """
+    from engine.robots.urdf import load_urdf_robot
+
+    try:
+        model = load_urdf_robot(body.urdf, body.base_link, body.tip_link, robot_id=body.id)
+    except InvalidJob as exc:
+        field = "urdf"
+        for link_field in ("base_link", "tip_link"):
+            if exc.message.startswith(f"{link_field} "):
+                field = link_field
+        raise invalid_input([{"field": field, "message": exc.message}], what="robot") from None
+    numbers = np.concatenate([model.lower, model.upper, model.velocity, [model.reach]])
+    if not np.all(np.isfinite(numbers)):
+        raise invalid_input(
+            [{"field": "urdf", "message": "joint limits, speeds and link offsets must be finite"}],
+            what="robot",
+        )
+    return {
+        "id": body.id,
+        "name": body.name or body.id,
+        "vendor": "",
+        "kinematics": "urdf",
+        "joints": [
+            {"name": n, "lower": float(lo), "upper": float(hi), "velocity": float(v)}
+            for n, lo, hi, v in zip(model.joint_labels, model.lower, model.upper, model.velocity)
+        ],
+        "reach": float(model.reach),
+        "source": model.source,
+    }
+
+
+@router.post(
+    "",
+    operation_id="createRobot",
+    summary="Add a custom robot from a URDF",
+    status_code=201,
+    response_model=RobotResource,
+    dependencies=[Depends(require_json)],
+    responses={
+        201: {
+            "description": "Loaded and stored; jobs can name it as `robot.id`.",
+            "headers": {
+                "Location": {"description": "URL of the robot.", "schema": {"type": "string"}}
+            },
+        },
+        200: {
+            "description": "The same id with the same document existed; the stored robot.",
+            "model": RobotResource,
+        },
+        **problem_responses(
+            401,
+            409,
+            413,
+            415,
+            422,
+            503,
+            s409="The id is a catalog id, or this key has a robot with this id and another "
+            "document.",
+            s422="Invalid body, or the URDF does not load (not XML, a link not found, not 6 or 7 "
+            "revolute joints between the links, ...): the problem says why.",
+        ),
+    },
+)
+def create_robot(
+    request: Request, response: Response, ctx: Context, tenant: Tenant, body: CustomRobotIn
+) -> RobotResource:
+    """Validate the URDF by loading it exactly as a job's robot would be loaded (chain from
+    `base_link` to `tip_link`, 6 or 7 revolute joints, collision primitives as capsules), then
+    store it for this API key."""
+    from engine.robots.catalog import robot_ids
+
+    if body.id in robot_ids():
+        raise ProblemError(
+            409,
+            f"'{body.id}' is a catalog robot; choose another id (catalog: {', '.join(robot_ids())})",
+            slug="conflict",
+            title="Conflict",
+            errors=[{"field": "id", "message": "is a catalog robot id"}],
+        )
+    summary = robot_summary(body)
+    try:
+        record, created = ctx.store.put_robot(
+            tenant,
+            body.id,
+            name=summary["name"],
+            urdf=body.urdf,
+            base_link=body.base_link,
+            tip_link=body.tip_link,
+            summary=summary,
+        )
+    except IdempotencyConflict:
+        raise ProblemError(
+            409,
+            f"robot '{body.id}' exists with another document; robots cannot be changed, so add "
+            "the new one under a new id",
+            slug="conflict",
+            title="Conflict",
+            errors=[{"field": "id", "message": "taken by a robot with another document"}],
+        ) from None
+    response.status_code = 201 if created else 200
+    response.headers["Location"] = f"{root_path(request)}/v1/robots/{record.id}"
+    return custom_robot_resource(record)
+
+
+__all__ = ["robot_summary", "router"]
