@@ -440,6 +440,16 @@ class StatusChannel:
                 self._file = None
 
 
+def warm_up() -> None:
+    """Import the engine before the first claim (about 0.9 s: pinocchio, coal, scipy), so that
+    a job's time is spent solving and the first job is no slower than the next."""
+    import engine.mesh  # noqa: F401
+    import engine.problem  # noqa: F401
+    import engine.report  # noqa: F401
+    import engine.robots.catalog  # noqa: F401
+    import engine.search  # noqa: F401
+
+
 def main(argv: list[str] | None = None) -> int:
     """``python -m service.worker``: one worker process on the store of the CELLPLACE_* settings."""
     parser = argparse.ArgumentParser(prog="python -m service.worker", description=__doc__)
@@ -458,6 +468,7 @@ def main(argv: list[str] | None = None) -> int:
         stream=sys.stderr,
     )
     settings = Settings()
+    warm_up()
     store = Store(settings.store_url())
     channel = StatusChannel(args.status_fd)
     worker = Worker(
