@@ -40,6 +40,11 @@ from engine.problem import Problem
 from engine.transforms import Array
 
 REACH_SCALE_M = 0.01
+#: A stencil row's collision is computed only at samples whose base-row clearance is within this
+#: of the penalised safe distance. A stencil step of 1e-6 (m or rad) moves any point of a cell a
+#: few micrometres, so a sample clear by more than this has a zero collision penalty in every
+#: row of the stencil, exactly as in the base row.
+STENCIL_GUARD_M = 1e-3
 
 
 @dataclass(frozen=True)
@@ -117,12 +122,24 @@ def signed_manipulability(problem: Problem, q: Array, frames: Array | None = Non
     return np.linalg.det(J) if J.shape[-1] == 6 else manipulability_measure(J)
 
 
+def _distances(problem: Problem, frames: Array, part_poses: Array, cutoff: float | None) -> Array:
+    """Signed distances ``(B, S, K)`` of every checked pair for frames ``(B, S, F, 4, 4)``."""
+    assert problem.scene is not None
+    B, S = frames.shape[:2]
+    table = problem.scene.distances(
+        frames.reshape((B * S,) + frames.shape[2:]), part_poses.reshape(B * S, 4, 4), cutoff
+    )
+    d = np.concatenate([table.part, table.environment, table.self_distance], axis=1)
+    return d.reshape(B, S, -1)
+
+
 def evaluate(
     problem: Problem,
     X: Array,
     branch: int,
     samples: PathSamples | None = None,
     exact_below: float | None = -1.0,
+    stencil: bool = False,
 ) -> Evaluation:
     """All terms of the objective for placements ``X (B, 6)`` on one IK branch.
 
@@ -133,6 +150,11 @@ def evaluate(
         samples: where to evaluate (default: the problem's quadrature samples).
         exact_below: distances the collision scene computes exactly (below it, lower bounds
             above); -1 means "SD plus a margin", enough for the penalty; None = all exact.
+        stencil: ``X`` is a finite-difference stencil: row 0 a base point, the other rows
+            within ~1e-6 of it. Their collision terms are then computed only at the samples
+            where row 0 is within ``STENCIL_GUARD_M`` of the safe distance (elsewhere the
+            penalty is zero in every row); the objective terms are unchanged, but those rows'
+            ``clearance`` is row 0's at the samples skipped.
     """
     s = problem.samples if samples is None else samples
     robot = problem.robot
@@ -161,11 +183,14 @@ def evaluate(
         sd = problem.safe_distance + settings.clearance_margin
         cutoff = None if exact_below is None else (sd + 0.02 if exact_below < 0 else exact_below)
         part_poses = np.broadcast_to(problem.part_poses(X)[:, None], (B, S, 4, 4))
-        table = problem.scene.distances(
-            frames.reshape((B * S,) + frames.shape[2:]), part_poses.reshape(B * S, 4, 4), cutoff
-        )
-        d = np.concatenate([table.part, table.environment, table.self_distance], axis=1)
-        d = d.reshape(B, S, -1)
+        if stencil and B > 1:
+            d0 = _distances(problem, frames[:1], part_poses[:1], cutoff)
+            near = np.flatnonzero(np.min(d0[0], axis=-1) < sd + STENCIL_GUARD_M)
+            d = np.repeat(d0, B, axis=0)
+            if near.size:
+                d[1:, near] = _distances(problem, frames[1:, near], part_poses[1:, near], cutoff)
+        else:
+            d = _distances(problem, frames, part_poses, cutoff)
         deficit = np.maximum(sd - d, 0.0)
         per_sample = np.where(reachable, np.sum(deficit**2, axis=-1), 0.0)
         f_ca = np.sum(w * per_sample, axis=-1)

@@ -18,6 +18,8 @@ from engine.sumt import BranchOutcome, ProgressCallback, initial_placements, run
 CERTIFY_CANDIDATES = 3
 SCREEN_ITERATIONS = 8
 SCREEN_SEGMENTS = 8
+#: Objective calls per screening run: about two per iteration, the line searches included.
+SCREEN_CALLS = 2 * SCREEN_ITERATIONS
 REFINE_BRANCHES = 2
 
 
@@ -92,7 +94,8 @@ def solve_single(
             start = initial_placements(screening, b, count=1)[0]
         name = f"{label}screening branch {b} ({robot.ik.branches[b]})"
         screened.append(run_branch(screening, b, start, time.monotonic() + share, progress, name,
-                                   max_stages=1, inner_iterations=SCREEN_ITERATIONS))
+                                   max_stages=1, inner_iterations=SCREEN_ITERATIONS,
+                                   max_calls=SCREEN_CALLS))
     chosen_for_refine = sorted(screened, key=_screen_rank)[:REFINE_BRANCHES]
     by_branch = {}
     for o in screened:

@@ -150,6 +150,7 @@ def run_branch(
     max_stages: int = MAX_STAGES,
     inner_iterations: int = INNER_ITERATIONS,
     incumbent: float = np.inf,
+    max_calls: int | None = None,
 ) -> BranchOutcome:
     """SUMT (eq. 24) on one IK branch from the placement ``start (6,)``.
 
@@ -161,6 +162,10 @@ def run_branch(
     (on any branch). The exterior penalty function bounds the constrained optimum from below
     (min F_beta <= f*, and it rises with beta), so a stage ending with F above the incumbent
     proves this branch cannot win and the run stops there ("pruned").
+
+    ``max_calls`` caps the objective-and-gradient calls of each inner minimisation (its line
+    searches included): on a branch that cannot reach the path the penalised landscape is
+    rough and a line search can take dozens of calls per iteration.
     """
     variables = problem.variables
     free = variables.free
@@ -179,7 +184,7 @@ def run_branch(
         if time.monotonic() > deadline:
             raise Deadline
         X = variables.expand(zs)
-        ev = evaluate(problem, X, branch)
+        ev = evaluate(problem, X, branch, stencil=True)
         counter["evaluations"] += len(zs)
         return ev.total(beta) / f_m0, ev
 
@@ -216,7 +221,8 @@ def run_branch(
 
         try:
             res = minimize(fun, z, jac=True, method="L-BFGS-B", bounds=bounds, callback=callback,
-                           options={"maxiter": inner_iterations, "ftol": 1e-9, "gtol": 1e-5})
+                           options={"maxiter": inner_iterations, "ftol": 1e-9, "gtol": 1e-5,
+                                    "maxfun": max_calls or 15000})
             z = np.asarray(res.x)
         except Deadline:
             timed_out = True
