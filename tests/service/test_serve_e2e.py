@@ -1,0 +1,238 @@
+"""End to end: ``cellplace serve`` as a real process on a free port, a real HTTP client.
+
+- The paper's flat-table job submitted over HTTP gives the result ``cellplace solve`` gives for
+  the same file (placement to 1e-12, the same objective); ``cellplace submit --wait`` against the
+  running server writes result.json and exits 0, and exits 2 naming the field for a bad job.
+- A restart loses nothing: jobs queued by an API-only server (``--workers 0``) that is stopped
+  with SIGTERM all finish once the server is started again with workers (SQLite and
+  PostgreSQL).
+- With no API keys the service says loudly that it is open and refuses a public address.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import queue
+import re
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import IO, Any
+
+import httpx
+import numpy as np
+import pytest
+
+from service.cli import EXIT_FEASIBLE, EXIT_INVALID
+
+REPO = Path(__file__).resolve().parents[2]
+FLAT_TABLE = REPO / "examples" / "paper_flat_table.json"
+API_KEY = "e2e-key-0123456789"
+START_S = 60.0
+WAIT_S = 60.0
+
+
+def clean_environment(**settings: str) -> dict[str, str]:
+    """This process's environment without CELLPLACE_* (so the test sees only its own settings),
+    with short leases and polls."""
+    env = {k: v for k, v in os.environ.items() if not k.startswith("CELLPLACE_")}
+    env.update(CELLPLACE_LEASE_S="1.5", CELLPLACE_POLL_INTERVAL_S="0.05", **settings)
+    return env
+
+
+class Server:
+    """A ``cellplace serve`` subprocess on a port it chose (``--port 0``)."""
+
+    def __init__(self, data_dir: Path, workers: int, log: Path, **settings: str) -> None:
+        self.log = log
+        self._log_file = log.open("ab")
+        self.process = subprocess.Popen(
+            [sys.executable, "-m", "service.cli", "serve", "--port", "0",
+             "--workers", str(workers), "--data-dir", str(data_dir)],
+            env=clean_environment(**settings), cwd=REPO, stdout=subprocess.PIPE,
+            stderr=self._log_file,
+        )
+        assert self.process.stdout is not None
+        self._lines: queue.Queue[str] = queue.Queue()
+        threading.Thread(target=self._read, args=(self.process.stdout,), daemon=True).start()
+        self.url = self._wait_for_url()
+        self._wait_healthy()
+
+    def _read(self, stream: IO[bytes]) -> None:
+        for line in stream:
+            self._lines.put(line.decode(errors="replace"))
+
+    def _wait_for_url(self) -> str:
+        deadline = time.monotonic() + START_S
+        while time.monotonic() < deadline:
+            try:
+                line = self._lines.get(timeout=0.1)
+            except queue.Empty:
+                if self.process.poll() is not None:
+                    raise AssertionError(f"serve exited with {self.process.returncode}:\n"
+                                         f"{self.output()}") from None
+                continue
+            match = re.search(r"serving on (http://\S+)", line)
+            if match:
+                return match.group(1)
+        raise AssertionError(f"serve printed no URL in {START_S:g} s:\n{self.output()}")
+
+    def _wait_healthy(self) -> None:
+        deadline = time.monotonic() + START_S
+        while time.monotonic() < deadline:
+            try:
+                if httpx.get(f"{self.url}/healthz", timeout=2.0).status_code == 200:
+                    return
+            except httpx.TransportError:
+                pass
+            time.sleep(0.05)
+        raise AssertionError(f"{self.url}/healthz never answered:\n{self.output()}")
+
+    def output(self) -> str:
+        return self.log.read_text(errors="replace")
+
+    def terminate(self, timeout_s: float = 30.0) -> int:
+        """SIGTERM, as a service manager stops it; the exit code."""
+        self.process.send_signal(signal.SIGTERM)
+        try:
+            return self.process.wait(timeout=timeout_s)
+        finally:
+            self._log_file.close()
+
+    def kill(self) -> None:
+        if self.process.poll() is None:
+            self.process.kill()
+            self.process.wait(timeout=10)
+
+
+@pytest.fixture
+def servers(tmp_path: Path) -> Iterator[list[Server]]:
+    started: list[Server] = []
+    yield started
+    for server in started:
+        server.kill()
+
+
+def start(servers: list[Server], data_dir: Path, workers: int, name: str, **settings: str) -> Server:
+    server = Server(data_dir, workers, data_dir.parent / f"{name}.log", **settings)
+    servers.append(server)
+    return server
+
+
+def wait_done(client: httpx.Client, job_id: str) -> dict[str, Any]:
+    """Poll a job like a client does, to a terminal state."""
+    deadline = time.monotonic() + WAIT_S
+    while time.monotonic() < deadline:
+        response = client.get(f"/v1/jobs/{job_id}")
+        assert response.status_code == 200, response.text
+        job: dict[str, Any] = response.json()
+        if job["status"] in ("succeeded", "failed", "cancelled"):
+            return job
+        time.sleep(0.1)
+    raise AssertionError(f"job {job_id} did not end in {WAIT_S:g} s")
+
+
+def submit(client: httpx.Client, body: bytes) -> dict[str, Any]:
+    response = client.post("/v1/jobs", content=body, headers={"Content-Type": "application/json"})
+    assert response.status_code == 202, response.text
+    job: dict[str, Any] = response.json()
+    assert response.headers["Location"].endswith(f"/v1/jobs/{job['id']}")
+    return job
+
+
+def run_cli(*args: str, env: dict[str, str] | None = None) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [sys.executable, "-m", "service.cli", *args], capture_output=True, text=True, cwd=REPO,
+        env=env or clean_environment(), timeout=WAIT_S,
+    )
+
+
+# ------------------------------------------------------------------------------- tests
+
+
+def test_http_job_gives_the_result_of_cellplace_solve(tmp_path: Path, servers: list[Server]) -> None:
+    data = tmp_path / "data"
+    server = start(servers, data, 1, "serve", CELLPLACE_API_KEYS=API_KEY)
+    with httpx.Client(base_url=server.url, headers={"X-API-Key": API_KEY}, timeout=10) as client:
+        job = submit(client, FLAT_TABLE.read_bytes())
+        assert job["status"] in ("queued", "running")
+        # Solve the same file offline meanwhile: the reference result.
+        offline = run_cli("solve", str(FLAT_TABLE), "--out", str(tmp_path / "offline"), "--quiet")
+        assert offline.returncode == EXIT_FEASIBLE, offline.stderr
+        expected = json.loads((tmp_path / "offline" / "result.json").read_text())
+
+        done = wait_done(client, job["id"])
+        assert done["status"] == "succeeded", (done, server.output())
+        response = client.get(f"/v1/jobs/{job['id']}/result")
+        assert response.status_code == 200
+        result = response.json()
+    assert result["feasible"] is True and result["status"] == expected["status"]
+    np.testing.assert_allclose(result["placement"]["matrix"], expected["placement"]["matrix"],
+                               rtol=0, atol=1e-12)
+    for var in ("x", "y", "z", "roll", "pitch", "yaw"):
+        assert abs(result["placement"][var] - expected["placement"][var]) <= 1e-12, var
+    assert result["objective"] == expected["objective"]
+    assert result["branch"] == expected["branch"]
+
+    # The same job through `cellplace submit --wait`: result.json, exit 0.
+    out = tmp_path / "submitted"
+    submitted = run_cli("submit", str(FLAT_TABLE), "--url", server.url, "--api-key", API_KEY,
+                        "--wait", "--out", str(out))
+    assert submitted.returncode == EXIT_FEASIBLE, submitted.stderr
+    assert "succeeded" in submitted.stderr  # progress on stderr
+    assert "feasible" in submitted.stdout
+    again = json.loads((out / "result.json").read_text())
+    assert again["placement"] == result["placement"] and again["objective"] == result["objective"]
+
+    # A bad job: exit 2 naming the field, as `cellplace solve` does.
+    bad = json.loads(FLAT_TABLE.read_text())
+    bad["path"]["frames"][2]["quat_wxyz"] = [1.0, 1.0, 0.0, 0.0]
+    (tmp_path / "bad.json").write_text(json.dumps(bad))
+    refused = run_cli("submit", str(tmp_path / "bad.json"), "--url", server.url,
+                      "--api-key", API_KEY, "--wait", "--out", str(tmp_path / "bad"))
+    assert refused.returncode == EXIT_INVALID, refused.stderr
+    assert "path.frames[2].quat_wxyz" in refused.stderr
+    assert not (tmp_path / "bad" / "result.json").exists()
+    # A wrong key is not a bad job.
+    wrong = run_cli("submit", str(FLAT_TABLE), "--url", server.url, "--api-key", "nope")
+    assert wrong.returncode == 1 and "401" in wrong.stderr
+
+    assert server.terminate() == 0
+    assert "cellplace: stopped" in server.output()
+
+
+def test_restart_with_queued_jobs_loses_none(
+    tmp_path: Path, servers: list[Server], store_url: str
+) -> None:
+    """On both backends (``store_url`` from conftest.py: SQLite in tmp_path, PostgreSQL)."""
+    data = tmp_path / "data"
+    body = FLAT_TABLE.read_bytes()
+    api_only = start(servers, data, 0, "api-only", CELLPLACE_DATABASE_URL=store_url)
+    assert "OPEN" in api_only.output()  # no API keys: said loudly
+    with httpx.Client(base_url=api_only.url, timeout=10) as client:
+        ids = [submit(client, body)["id"] for _ in range(3)]
+        assert [client.get(f"/v1/jobs/{i}").json()["status"] for i in ids] == ["queued"] * 3
+    assert api_only.terminate() == 0
+
+    restarted = start(servers, data, 1, "restarted", CELLPLACE_DATABASE_URL=store_url)
+    with httpx.Client(base_url=restarted.url, timeout=10) as client:
+        finished = [wait_done(client, i) for i in ids]
+        assert [j["status"] for j in finished] == ["succeeded"] * 3, restarted.output()
+        results = [client.get(f"/v1/jobs/{i}/result").json() for i in ids]
+        listed = client.get("/v1/jobs").json()
+    assert all(r["feasible"] for r in results)
+    assert results[0]["placement"] == results[1]["placement"] == results[2]["placement"]
+    assert {i for i in ids} <= {j["id"] for j in listed["items"]}
+    assert restarted.terminate() == 0
+
+
+def test_an_open_service_refuses_a_public_address(tmp_path: Path) -> None:
+    refused = run_cli("serve", "--host", "0.0.0.0", "--port", "0", "--workers", "0",
+                      "--data-dir", str(tmp_path / "data"))
+    assert refused.returncode == EXIT_INVALID
+    assert "OPEN" in refused.stderr and "--allow-open" in refused.stderr
