@@ -21,6 +21,8 @@ SCREEN_SEGMENTS = 8
 #: Objective calls per screening run: about two per iteration, the line searches included.
 SCREEN_CALLS = 2 * SCREEN_ITERATIONS
 REFINE_BRANCHES = 2
+#: Share of the progress bar for the solve on the whole path; subdivided pieces share the rest.
+WHOLE_PATH_SHARE = 0.8
 
 
 @dataclass
@@ -58,6 +60,36 @@ class Solution:
         return "infeasible"
 
 
+class PhaseProgress:
+    """Maps the per-run progress of :func:`run_branch` onto one monotone fraction of the solve.
+
+    A solve's phases take these shares of its span ``[lo, hi)``: screening every branch
+    ``SCREEN_SHARE``, the refined SUMT runs ``REFINE_SHARE``, the certificate the rest; within
+    a phase each run gets an equal part and reports ``fraction`` (its stage / stages) inside
+    it. The reported fraction never goes back, so a dashboard's bar only moves forward.
+    """
+
+    SCREEN_SHARE = 0.25
+    REFINE_SHARE = 0.65
+
+    def __init__(self, progress: ProgressCallback | None, lo: float = 0.0, hi: float = 1.0) -> None:
+        self.progress = progress
+        self.lo, self.hi = lo, hi
+        self.start, self.width = lo, 0.0
+        self.reported = lo
+
+    def phase(self, start: float, width: float) -> None:
+        """The next runs report inside ``[start, start + width)`` of this span (0..1 units)."""
+        self.start = self.lo + (self.hi - self.lo) * start
+        self.width = (self.hi - self.lo) * width
+
+    def __call__(self, stage: str, fraction: float, iteration: int, best: float | None) -> None:
+        f = self.start + self.width * min(max(fraction, 0.0), 1.0)
+        self.reported = max(self.reported, min(f, self.hi))
+        if self.progress is not None:
+            self.progress(stage, self.reported, iteration, best)
+
+
 def _rank(o: BranchOutcome) -> tuple[bool, float]:
     """Constraint-satisfying outcomes first, by objective; the others by how far they are off."""
     return (not o.penalty_free, o.objective if o.penalty_free else float(o.evaluation.penalty[0]))
@@ -69,7 +101,11 @@ def _screen_rank(o: BranchOutcome) -> float:
 
 
 def solve_single(
-    problem: Problem, deadline: float, progress: ProgressCallback | None = None, label: str = ""
+    problem: Problem,
+    deadline: float,
+    progress: ProgressCallback | None = None,
+    label: str = "",
+    span: tuple[float, float] = (0.0, 1.0),
 ) -> Solution:
     """SUMT on the IK branches from their initial locations; certify the best few.
 
@@ -79,8 +115,12 @@ def solve_single(
     ``SCREEN_SEGMENTS`` chords); the full SUMT on the whole path then continues, warm-started,
     on the ``REFINE_BRANCHES`` branches whose screened objective is best (constraint-satisfying
     ones first). Branches left after screening keep their screened result and are reported.
+
+    ``progress`` gets one fraction for the whole call, within ``span`` (see
+    :class:`PhaseProgress`).
     """
     t0 = time.monotonic()
+    report = PhaseProgress(progress, *span)
     robot = problem.robot
     branches = problem.settings.branches or tuple(range(len(robot.ik.branches)))
     screening = problem.coarse(SCREEN_SEGMENTS)
@@ -93,7 +133,9 @@ def solve_single(
         else:
             start = initial_placements(screening, b, count=1)[0]
         name = f"{label}screening branch {b} ({robot.ik.branches[b]})"
-        screened.append(run_branch(screening, b, start, time.monotonic() + share, progress, name,
+        report.phase(PhaseProgress.SCREEN_SHARE * i / len(branches),
+                     PhaseProgress.SCREEN_SHARE / len(branches))
+        screened.append(run_branch(screening, b, start, time.monotonic() + share, report, name,
                                    max_stages=1, inner_iterations=SCREEN_ITERATIONS,
                                    max_calls=SCREEN_CALLS))
     chosen_for_refine = sorted(screened, key=_screen_rank)[:REFINE_BRANCHES]
@@ -107,7 +149,9 @@ def solve_single(
     for i, o in enumerate(chosen_for_refine):
         share = (deadline - time.monotonic()) / (len(chosen_for_refine) - i)
         name = f"{label}branch {o.branch} ({robot.ik.branches[o.branch]})"
-        refined = run_branch(problem, o.branch, o.X, time.monotonic() + share, progress, name,
+        width = PhaseProgress.REFINE_SHARE / len(chosen_for_refine)
+        report.phase(PhaseProgress.SCREEN_SHARE + i * width, width)
+        refined = run_branch(problem, o.branch, o.X, time.monotonic() + share, report, name,
                              incumbent=incumbent)
         if refined.penalty_free:
             incumbent = min(incumbent, refined.objective)
@@ -120,7 +164,10 @@ def solve_single(
 
     certified: dict[int, Certificate] = {}
     chosen = None
-    for o in sorted(outcomes, key=_rank)[:CERTIFY_CANDIDATES]:
+    for k, o in enumerate(sorted(outcomes, key=_rank)[:CERTIFY_CANDIDATES]):
+        done = PhaseProgress.SCREEN_SHARE + PhaseProgress.REFINE_SHARE
+        report.phase(done + (1.0 - done) * k / CERTIFY_CANDIDATES, 0.0)
+        report(f"{label}certifying branch {o.branch}", 0.0, 0, o.objective)
         cert = certify(problem, o.X, o.branch)
         certified[o.branch] = cert
         if cert.passed:
@@ -151,8 +198,9 @@ def solve_problem(problem: Problem, progress: ProgressCallback | None = None) ->
     """
     settings = problem.settings
     deadline = time.monotonic() + settings.time_limit_s
-    whole = solve_single(problem, deadline, progress)
+    whole = solve_single(problem, deadline, progress, span=(0.0, WHOLE_PATH_SHARE))
     if whole.feasible or not settings.subdivide or len(problem.frames) < 3:
+        _done(progress, whole)
         return whole
 
     pieces: list[Solution] = []
@@ -166,7 +214,10 @@ def solve_problem(problem: Problem, progress: ProgressCallback | None = None) ->
             if time.monotonic() >= deadline:
                 break
             label = f"frames {sub.first_frame}-{sub.first_frame + last - first}: "
-            result = solve_single(sub, deadline, progress, label)
+            # Each piece gets half of what is left of the bar: the number of pieces is not
+            # known in advance, and the bar must not go back.
+            lo = 1.0 - (1.0 - WHOLE_PATH_SHARE) * 0.5**len(pieces)
+            result = solve_single(sub, deadline, progress, label, span=(lo, (1.0 + lo) / 2.0))
         if result is not None and result.feasible:
             pieces.append(result)
             continue
@@ -177,4 +228,10 @@ def solve_problem(problem: Problem, progress: ProgressCallback | None = None) ->
         elif result is not None:
             pieces.append(result)
     whole.subpaths = sorted(pieces, key=lambda s: s.problem.first_frame)
+    _done(progress, whole)
     return whole
+
+
+def _done(progress: ProgressCallback | None, solution: Solution) -> None:
+    if progress is not None:
+        progress("done", 1.0, sum(o.iterations for o in solution.outcomes), solution.best.objective)
