@@ -49,8 +49,11 @@ class _StderrProgress:
             return
         self.last = now
         best_s = "-" if best is None else f"{best:.6g}"
-        print(f"[{now - self.t0:6.1f}s] {stage}: iteration {iteration}, objective {best_s}",
-              file=sys.stderr, flush=True)
+        print(
+            f"[{now - self.t0:6.1f}s] {stage}: iteration {iteration}, objective {best_s}",
+            file=sys.stderr,
+            flush=True,
+        )
 
 
 def _solve(args: argparse.Namespace) -> int:
@@ -81,17 +84,23 @@ def _report_result(result: Result, out: Path) -> int:
     p = result.placement
     print(f"{result.status}: {result.message}")
     if p is not None:
-        print(f"placement: x={p.x:.4f} y={p.y:.4f} z={p.z:.4f} m, roll={p.roll:.4f} "
-              f"pitch={p.pitch:.4f} yaw={p.yaw:.4f} rad (R = Rz(yaw) Ry(pitch) Rx(roll))")
-    print(f"branch {result.branch.index} ({result.branch.name}), objective f_m = "
-          f"{result.objective.manipulability:.6g}, certificate: "
-          f"{'passed' if result.certificate.passed else 'FAILED'} on "
-          f"{result.certificate.samples_checked} samples")
+        print(
+            f"placement: x={p.x:.4f} y={p.y:.4f} z={p.z:.4f} m, roll={p.roll:.4f} "
+            f"pitch={p.pitch:.4f} yaw={p.yaw:.4f} rad (R = Rz(yaw) Ry(pitch) Rx(roll))"
+        )
+    b, f, c = result.branch, result.objective, result.certificate
+    if b is not None and f is not None and c is not None:
+        print(
+            f"branch {b.index} ({b.name}), objective f_m = {f.manipulability:.6g}, "
+            f"certificate: {'passed' if c.passed else 'FAILED'} on {c.samples_checked} samples"
+        )
     for v in result.diagnosis[:10]:
         print(f"  - {v.constraint}: {v.message}")
     for s in result.subpaths:
-        print(f"  subpath frames {s.first_frame}-{s.last_frame}: "
-              f"{'feasible' if s.feasible else 'infeasible'}")
+        print(
+            f"  subpath frames {s.first_frame}-{s.last_frame}: "
+            f"{'feasible' if s.feasible else 'infeasible'}"
+        )
     print(f"wrote {out / 'result.json'} ({result.timings.total_s:.2f} s)")
     return EXIT_FEASIBLE if result.status in ("feasible", "subdivided") else EXIT_INFEASIBLE
 
@@ -105,7 +114,9 @@ def _robots(args: argparse.Namespace) -> int:
         return 0
     print(f"{'id':<18} {'name':<36} {'joints':>6} {'reach m':>8}")
     for row in rows:
-        print(f"{row['id']:<18} {row['name']:<36} {len(row['joints']):>6} {row['reach']:>8.3f}")
+        joints = row["joints"]
+        assert isinstance(joints, list)
+        print(f"{row['id']:<18} {row['name']:<36} {len(joints):>6} {row['reach']:>8.3f}")
     return 0
 
 
@@ -164,31 +175,46 @@ def _serve(args: argparse.Namespace) -> int:
     from service.store.store import Store
     from service.supervisor import Supervisor
 
-    flags = {"host": args.host, "port": args.port, "workers": args.workers,
-             "data_dir": args.data_dir}
+    flags = {
+        "host": args.host,
+        "port": args.port,
+        "workers": args.workers,
+        "data_dir": args.data_dir,
+    }
     try:
         settings = Settings(**{k: v for k, v in flags.items() if v is not None})
     except ValidationError as exc:
         first = exc.errors()[0]
         field = ".".join(str(p) for p in first["loc"])
-        print(f"error: setting {field}: {first['msg']} (flag --{field.replace('_', '-')} or "
-              f"CELLPLACE_{field.upper()})", file=sys.stderr)
+        print(
+            f"error: setting {field}: {first['msg']} (flag --{field.replace('_', '-')} or "
+            f"CELLPLACE_{field.upper()})",
+            file=sys.stderr,
+        )
         return EXIT_INVALID
 
     if not settings.api_keys:
-        print("WARNING: no API keys configured (CELLPLACE_API_KEYS): the service is OPEN, anyone "
-              "who can reach it can submit and read jobs (tenant 'public').", file=sys.stderr)
+        print(
+            "WARNING: no API keys configured (CELLPLACE_API_KEYS): the service is OPEN, anyone "
+            "who can reach it can submit and read jobs (tenant 'public').",
+            file=sys.stderr,
+        )
         if not is_loopback(settings.host) and not args.allow_open:
-            print(f"error: refusing to bind an open service to {settings.host}, which other "
-                  "machines can reach; set CELLPLACE_API_KEYS, bind to 127.0.0.1, or pass "
-                  "--allow-open", file=sys.stderr)
+            print(
+                f"error: refusing to bind an open service to {settings.host}, which other "
+                "machines can reach; set CELLPLACE_API_KEYS, bind to 127.0.0.1, or pass "
+                "--allow-open",
+                file=sys.stderr,
+            )
             return EXIT_INVALID
 
     try:
         sock = _bind(settings.host, settings.port)
     except OSError as exc:
-        print(f"error: cannot listen on {settings.host}:{settings.port}: {exc.strerror or exc}",
-              file=sys.stderr)
+        print(
+            f"error: cannot listen on {settings.host}:{settings.port}: {exc.strerror or exc}",
+            file=sys.stderr,
+        )
         return EXIT_FAILURE
 
     # Until uvicorn takes over the signals (and after it hands them back), SIGTERM / SIGINT
@@ -217,11 +243,17 @@ def _serve(args: argparse.Namespace) -> int:
         app = create_app(
             settings, store, workers_alive=supervisor.alive_count if settings.workers else None
         )
-        config = uvicorn.Config(app, log_level=os.environ.get("CELLPLACE_LOG_LEVEL", "info").lower(),
-                                timeout_graceful_shutdown=10)
+        config = uvicorn.Config(
+            app,
+            log_level=os.environ.get("CELLPLACE_LOG_LEVEL", "info").lower(),
+            timeout_graceful_shutdown=10,
+        )
         server = uvicorn.Server(config)
-        print(f"cellplace: serving on {_url_of(sock)} with {settings.workers} worker process(es); "
-              f"store {make_url(url).render_as_string(hide_password=True)}", flush=True)
+        print(
+            f"cellplace: serving on {_url_of(sock)} with {settings.workers} worker process(es); "
+            f"store {make_url(url).render_as_string(hide_password=True)}",
+            flush=True,
+        )
         if not stop_requested:
             server.run(sockets=[sock])
     finally:
@@ -334,14 +366,24 @@ def _follow(client: Any, job_id: str, out: Path, quiet: bool, timeout_s: float |
             best = progress.get("best_objective")
             best_s = "-" if best is None else f"{best:.6g}"
             stage = progress.get("stage") or ""
-            print(f"[{time.monotonic() - t0:6.1f}s] {status}"
-                  + (f" {stage}: iteration {progress.get('iteration', 0)}, objective {best_s}"
-                     if stage else ""), file=sys.stderr, flush=True)
+            print(
+                f"[{time.monotonic() - t0:6.1f}s] {status}"
+                + (
+                    f" {stage}: iteration {progress.get('iteration', 0)}, objective {best_s}"
+                    if stage
+                    else ""
+                ),
+                file=sys.stderr,
+                flush=True,
+            )
         if status in TERMINAL_STATES:
             break
         if timeout_s is not None and time.monotonic() - t0 > timeout_s:
-            print(f"error: job {job_id} still {status} after {timeout_s:g} s (it goes on; "
-                  f"cancel it with POST /v1/jobs/{job_id}/cancel)", file=sys.stderr)
+            print(
+                f"error: job {job_id} still {status} after {timeout_s:g} s (it goes on; "
+                f"cancel it with POST /v1/jobs/{job_id}/cancel)",
+                file=sys.stderr,
+            )
             return EXIT_FAILURE
         time.sleep(interval)
         interval = min(1.0, interval * 1.5)
@@ -374,33 +416,55 @@ def build_parser() -> argparse.ArgumentParser:
     r.set_defaults(func=_robots)
 
     sv = sub.add_parser(
-        "serve", help="run the HTTP API and local worker processes",
+        "serve",
+        help="run the HTTP API and local worker processes",
         description="Run the HTTP API with local worker processes; settings from CELLPLACE_* "
         "environment variables, overridden by these flags.",
     )
     sv.add_argument("--host", default=None, help="address to bind (default 127.0.0.1)")
     sv.add_argument("--port", type=int, default=None, help="TCP port (default 8000; 0: any free)")
-    sv.add_argument("--workers", type=int, default=None,
-                    help="worker processes (default: cores - 1, at least 1; 0: API only)")
+    sv.add_argument(
+        "--workers",
+        type=int,
+        default=None,
+        help="worker processes (default: cores - 1, at least 1; 0: API only)",
+    )
     sv.add_argument("--data-dir", default=None, help="directory of the SQLite store and logs")
-    sv.add_argument("--allow-open", action="store_true",
-                    help="allow binding to a non-loopback address with no API keys configured")
+    sv.add_argument(
+        "--allow-open",
+        action="store_true",
+        help="allow binding to a non-loopback address with no API keys configured",
+    )
     sv.set_defaults(func=_serve)
 
     sb = sub.add_parser("submit", help="send a job to a running service (and wait for it)")
     sb.add_argument("job", help="job JSON file")
-    sb.add_argument("--url", default=os.environ.get("CELLPLACE_URL", DEFAULT_URL),
-                    help=f"service URL (default: CELLPLACE_URL or {DEFAULT_URL})")
-    sb.add_argument("--api-key", default=os.environ.get("CELLPLACE_API_KEY"),
-                    help="API key (default: CELLPLACE_API_KEY)")
-    sb.add_argument("--wait", action="store_true",
-                    help="follow the job to its end and write DIR/result.json")
+    sb.add_argument(
+        "--url",
+        default=os.environ.get("CELLPLACE_URL", DEFAULT_URL),
+        help=f"service URL (default: CELLPLACE_URL or {DEFAULT_URL})",
+    )
+    sb.add_argument(
+        "--api-key",
+        default=os.environ.get("CELLPLACE_API_KEY"),
+        help="API key (default: CELLPLACE_API_KEY)",
+    )
+    sb.add_argument(
+        "--wait", action="store_true", help="follow the job to its end and write DIR/result.json"
+    )
     sb.add_argument("--out", default="out", help="output directory with --wait (default: out)")
     sb.add_argument("--quiet", action="store_true", help="no progress on stderr")
-    sb.add_argument("--timeout", type=float, default=None,
-                    help="with --wait: give up waiting after this many seconds (exit 1)")
-    sb.add_argument("--idempotency-key", default=None,
-                    help="Idempotency-Key header: a retried submit returns the same job")
+    sb.add_argument(
+        "--timeout",
+        type=float,
+        default=None,
+        help="with --wait: give up waiting after this many seconds (exit 1)",
+    )
+    sb.add_argument(
+        "--idempotency-key",
+        default=None,
+        help="Idempotency-Key header: a retried submit returns the same job",
+    )
     sb.set_defaults(func=_submit)
     return parser
 

@@ -29,7 +29,7 @@ import threading
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import IO, Any
+from typing import IO, Any, Self
 
 from service.settings import Settings
 from service.store.store import Store
@@ -164,15 +164,19 @@ class Supervisor:
             try:
                 slot.process.wait(timeout=max(0.0, deadline - time.monotonic()))
             except subprocess.TimeoutExpired:
-                log.warning("worker %d (pid %d) did not stop in %.1f s; killing it",
-                            slot.index, slot.process.pid, wait_s)
+                log.warning(
+                    "worker %d (pid %d) did not stop in %.1f s; killing it",
+                    slot.index,
+                    slot.process.pid,
+                    wait_s,
+                )
                 slot.process.kill()
                 slot.process.wait(timeout=KILL_WAIT_S)
         for slot in self.slots:
             if slot.reader is not None:
                 slot.reader.join(timeout=1.0)
 
-    def __enter__(self) -> Supervisor:
+    def __enter__(self) -> Self:
         self.start()
         return self
 
@@ -184,15 +188,24 @@ class Supervisor:
         read_fd, write_fd = os.pipe()
         worker_id = f"{os.uname().nodename}:w{slot.index}.{slot.restarts}"
         cmd = [
-            sys.executable, "-m", "service.worker",
-            "--worker-id", worker_id,
-            "--status-fd", str(write_fd),
-            "--parent-pid", str(os.getpid()),
-            "--drain-s", str(self.drain_s),
+            sys.executable,
+            "-m",
+            "service.worker",
+            "--worker-id",
+            worker_id,
+            "--status-fd",
+            str(write_fd),
+            "--parent-pid",
+            str(os.getpid()),
+            "--drain-s",
+            str(self.drain_s),
         ]
         try:
             process = subprocess.Popen(
-                cmd, env=self.env, pass_fds=(write_fd,), stdin=subprocess.DEVNULL,
+                cmd,
+                env=self.env,
+                pass_fds=(write_fd,),
+                stdin=subprocess.DEVNULL,
                 start_new_session=True,
             )
         except OSError:
@@ -209,8 +222,10 @@ class Supervisor:
             slot.job_since = None
         reader = os.fdopen(read_fd, "r")
         slot.reader = threading.Thread(
-            target=self._read_status, args=(slot, process, reader),
-            name=f"worker-{slot.index}-status", daemon=True,
+            target=self._read_status,
+            args=(slot, process, reader),
+            name=f"worker-{slot.index}-status",
+            daemon=True,
         )
         slot.reader.start()
         log.info("worker %d started (pid %d, id %s)", slot.index, process.pid, worker_id)
@@ -262,10 +277,13 @@ class Supervisor:
         if code is not None:
             with slot.lock:
                 job_id = slot.job_id
-            log.warning("worker %d (pid %d) exited with %s%s; restarting", slot.index,
-                        slot.process.pid, code,
-                        f" while running job {job_id} (claimed again after its lease)"
-                        if job_id else "")
+            log.warning(
+                "worker %d (pid %d) exited with %s%s; restarting",
+                slot.index,
+                slot.process.pid,
+                code,
+                f" while running job {job_id} (claimed again after its lease)" if job_id else "",
+            )
             self._schedule_restart(slot)
             return
         with slot.lock:
@@ -276,8 +294,13 @@ class Supervisor:
 
     def _kill_for_time(self, slot: WorkerSlot, job_id: str | None, token: str | None) -> None:
         assert slot.process is not None
-        log.warning("job %s ran past the hard limit of %.1f s; killing worker %d (pid %d)",
-                    job_id, self.hard_limit_s, slot.index, slot.process.pid)
+        log.warning(
+            "job %s ran past the hard limit of %.1f s; killing worker %d (pid %d)",
+            job_id,
+            self.hard_limit_s,
+            slot.index,
+            slot.process.pid,
+        )
         slot.process.kill()
         try:
             slot.process.wait(timeout=KILL_WAIT_S)

@@ -26,6 +26,7 @@ and takes the next job.
 from __future__ import annotations
 
 import argparse
+import importlib
 import json
 import logging
 import os
@@ -37,7 +38,7 @@ import threading
 import time
 from collections.abc import Callable
 from types import FrameType
-from typing import Any
+from typing import Any, Self
 
 from engine.errors import InvalidJob, RobotNotFound
 from schemas.job import Job, RobotRef, parse_job
@@ -58,6 +59,15 @@ POLL_JITTER = 0.25
 DEFAULT_DRAIN_S = 10.0
 #: Longest exception message kept in a solver-error problem.
 MAX_DETAIL_CHARS = 2000
+
+#: What a worker imports before its first claim (see :func:`warm_up`).
+WARM_UP_MODULES = (
+    "engine.mesh",
+    "engine.problem",
+    "engine.report",
+    "engine.robots.catalog",
+    "engine.search",
+)
 
 #: Base of the ``type`` URI of the problem bodies stored for failed jobs.
 PROBLEM_BASE = "https://cellplace.dev/problems/"
@@ -214,7 +224,7 @@ class JobRun:
         )
 
     # -- lease ----------------------------------------------------------------------------
-    def __enter__(self) -> JobRun:
+    def __enter__(self) -> Self:
         self._thread.start()
         return self
 
@@ -342,8 +352,12 @@ class Worker:
 
     def run_forever(self, alive: Callable[[], bool] = lambda: True) -> None:
         """Claim and run jobs until stopped (or ``alive()`` turns False, e.g. the parent died)."""
-        log.info("worker %s started (lease %.3g s, poll %.3g s)", self.worker_id,
-                 self.settings.lease_s, self.settings.poll_interval_s)
+        log.info(
+            "worker %s started (lease %.3g s, poll %.3g s)",
+            self.worker_id,
+            self.settings.lease_s,
+            self.settings.poll_interval_s,
+        )
         while not self._stop.is_set():
             if not alive():
                 log.warning("worker %s: the supervisor is gone; stopping", self.worker_id)
@@ -443,23 +457,32 @@ class StatusChannel:
 def warm_up() -> None:
     """Import the engine before the first claim (about 0.9 s: pinocchio, coal, scipy), so that
     a job's time is spent solving and the first job is no slower than the next."""
-    import engine.mesh  # noqa: F401
-    import engine.problem  # noqa: F401
-    import engine.report  # noqa: F401
-    import engine.robots.catalog  # noqa: F401
-    import engine.search  # noqa: F401
+    for module in WARM_UP_MODULES:
+        importlib.import_module(module)
 
 
 def main(argv: list[str] | None = None) -> int:
     """``python -m service.worker``: one worker process on the store of the CELLPLACE_* settings."""
     parser = argparse.ArgumentParser(prog="python -m service.worker", description=__doc__)
     parser.add_argument("--worker-id", default=None, help="name in claims (default host:pid)")
-    parser.add_argument("--status-fd", type=int, default=None,
-                        help="pipe to the supervisor (JSON lines: claimed, done)")
-    parser.add_argument("--parent-pid", type=int, default=None,
-                        help="stop when this process (the supervisor) is gone")
-    parser.add_argument("--drain-s", type=float, default=DEFAULT_DRAIN_S,
-                        help="on SIGTERM, seconds the current job may still run")
+    parser.add_argument(
+        "--status-fd",
+        type=int,
+        default=None,
+        help="pipe to the supervisor (JSON lines: claimed, done)",
+    )
+    parser.add_argument(
+        "--parent-pid",
+        type=int,
+        default=None,
+        help="stop when this process (the supervisor) is gone",
+    )
+    parser.add_argument(
+        "--drain-s",
+        type=float,
+        default=DEFAULT_DRAIN_S,
+        help="on SIGTERM, seconds the current job may still run",
+    )
     args = parser.parse_args(argv)
 
     logging.basicConfig(

@@ -52,9 +52,21 @@ class Server:
         self.log = log
         self._log_file = log.open("ab")
         self.process = subprocess.Popen(
-            [sys.executable, "-m", "service.cli", "serve", "--port", "0",
-             "--workers", str(workers), "--data-dir", str(data_dir)],
-            env=clean_environment(**settings), cwd=REPO, stdout=subprocess.PIPE,
+            [
+                sys.executable,
+                "-m",
+                "service.cli",
+                "serve",
+                "--port",
+                "0",
+                "--workers",
+                str(workers),
+                "--data-dir",
+                str(data_dir),
+            ],
+            env=clean_environment(**settings),
+            cwd=REPO,
+            stdout=subprocess.PIPE,
             stderr=self._log_file,
         )
         assert self.process.stdout is not None
@@ -74,8 +86,9 @@ class Server:
                 line = self._lines.get(timeout=0.1)
             except queue.Empty:
                 if self.process.poll() is not None:
-                    raise AssertionError(f"serve exited with {self.process.returncode}:\n"
-                                         f"{self.output()}") from None
+                    raise AssertionError(
+                        f"serve exited with {self.process.returncode}:\n{self.output()}"
+                    ) from None
                 continue
             match = re.search(r"serving on (http://\S+)", line)
             if match:
@@ -118,7 +131,9 @@ def servers(tmp_path: Path) -> Iterator[list[Server]]:
         server.kill()
 
 
-def start(servers: list[Server], data_dir: Path, workers: int, name: str, **settings: str) -> Server:
+def start(
+    servers: list[Server], data_dir: Path, workers: int, name: str, **settings: str
+) -> Server:
     server = Server(data_dir, workers, data_dir.parent / f"{name}.log", **settings)
     servers.append(server)
     return server
@@ -147,15 +162,22 @@ def submit(client: httpx.Client, body: bytes) -> dict[str, Any]:
 
 def run_cli(*args: str, env: dict[str, str] | None = None) -> subprocess.CompletedProcess[str]:
     return subprocess.run(
-        [sys.executable, "-m", "service.cli", *args], capture_output=True, text=True, cwd=REPO,
-        env=env or clean_environment(), timeout=WAIT_S,
+        [sys.executable, "-m", "service.cli", *args],
+        capture_output=True,
+        text=True,
+        cwd=REPO,
+        env=env or clean_environment(),
+        timeout=WAIT_S,
+        check=False,
     )
 
 
 # ------------------------------------------------------------------------------- tests
 
 
-def test_http_job_gives_the_result_of_cellplace_solve(tmp_path: Path, servers: list[Server]) -> None:
+def test_http_job_gives_the_result_of_cellplace_solve(
+    tmp_path: Path, servers: list[Server]
+) -> None:
     data = tmp_path / "data"
     server = start(servers, data, 1, "serve", CELLPLACE_API_KEYS=API_KEY)
     with httpx.Client(base_url=server.url, headers={"X-API-Key": API_KEY}, timeout=10) as client:
@@ -172,8 +194,9 @@ def test_http_job_gives_the_result_of_cellplace_solve(tmp_path: Path, servers: l
         assert response.status_code == 200
         result = response.json()
     assert result["feasible"] is True and result["status"] == expected["status"]
-    np.testing.assert_allclose(result["placement"]["matrix"], expected["placement"]["matrix"],
-                               rtol=0, atol=1e-12)
+    np.testing.assert_allclose(
+        result["placement"]["matrix"], expected["placement"]["matrix"], rtol=0, atol=1e-12
+    )
     for var in ("x", "y", "z", "roll", "pitch", "yaw"):
         assert abs(result["placement"][var] - expected["placement"][var]) <= 1e-12, var
     assert result["objective"] == expected["objective"]
@@ -181,8 +204,17 @@ def test_http_job_gives_the_result_of_cellplace_solve(tmp_path: Path, servers: l
 
     # The same job through `cellplace submit --wait`: result.json, exit 0.
     out = tmp_path / "submitted"
-    submitted = run_cli("submit", str(FLAT_TABLE), "--url", server.url, "--api-key", API_KEY,
-                        "--wait", "--out", str(out))
+    submitted = run_cli(
+        "submit",
+        str(FLAT_TABLE),
+        "--url",
+        server.url,
+        "--api-key",
+        API_KEY,
+        "--wait",
+        "--out",
+        str(out),
+    )
     assert submitted.returncode == EXIT_FEASIBLE, submitted.stderr
     assert "succeeded" in submitted.stderr  # progress on stderr
     assert "feasible" in submitted.stdout
@@ -193,8 +225,17 @@ def test_http_job_gives_the_result_of_cellplace_solve(tmp_path: Path, servers: l
     bad = json.loads(FLAT_TABLE.read_text())
     bad["path"]["frames"][2]["quat_wxyz"] = [1.0, 1.0, 0.0, 0.0]
     (tmp_path / "bad.json").write_text(json.dumps(bad))
-    refused = run_cli("submit", str(tmp_path / "bad.json"), "--url", server.url,
-                      "--api-key", API_KEY, "--wait", "--out", str(tmp_path / "bad"))
+    refused = run_cli(
+        "submit",
+        str(tmp_path / "bad.json"),
+        "--url",
+        server.url,
+        "--api-key",
+        API_KEY,
+        "--wait",
+        "--out",
+        str(tmp_path / "bad"),
+    )
     assert refused.returncode == EXIT_INVALID, refused.stderr
     assert "path.frames[2].quat_wxyz" in refused.stderr
     assert not (tmp_path / "bad" / "result.json").exists()
@@ -232,7 +273,16 @@ def test_restart_with_queued_jobs_loses_none(
 
 
 def test_an_open_service_refuses_a_public_address(tmp_path: Path) -> None:
-    refused = run_cli("serve", "--host", "0.0.0.0", "--port", "0", "--workers", "0",
-                      "--data-dir", str(tmp_path / "data"))
+    refused = run_cli(
+        "serve",
+        "--host",
+        "0.0.0.0",
+        "--port",
+        "0",
+        "--workers",
+        "0",
+        "--data-dir",
+        str(tmp_path / "data"),
+    )
     assert refused.returncode == EXIT_INVALID
     assert "OPEN" in refused.stderr and "--allow-open" in refused.stderr

@@ -10,6 +10,7 @@ kills one whose job runs past the hard limit.
 
 from __future__ import annotations
 
+import itertools
 import json
 import os
 import signal
@@ -64,7 +65,7 @@ def slow_job() -> dict[str, Any]:
     doc = json.loads((EXAMPLES / "paper_flat_table.json").read_text())
     frames = doc["path"]["frames"]
     dense: list[dict[str, Any]] = []
-    for a, b in zip(frames[:-1], frames[1:], strict=True):
+    for a, b in itertools.pairwise(frames):
         for t in np.linspace(0.0, 1.0, 8, endpoint=False):
             p = (1 - t) * np.asarray(a["position"]) + t * np.asarray(b["position"])
             dense.append({"position": p.tolist(), "quat_wxyz": a["quat_wxyz"]})
@@ -116,9 +117,11 @@ def result_rows(url: str, job_id: str) -> int:
     engine = sa.create_engine(url)
     try:
         with engine.connect() as conn:
-            return int(conn.execute(
-                sa.text("SELECT count(*) FROM results WHERE job_id = :id"), {"id": job_id}
-            ).scalar_one())
+            return int(
+                conn.execute(
+                    sa.text("SELECT count(*) FROM results WHERE job_id = :id"), {"id": job_id}
+                ).scalar_one()
+            )
     finally:
         engine.dispose()
 
@@ -131,7 +134,9 @@ class WorkerProcess:
         self._log_file = log.open("ab")
         self.process = subprocess.Popen(
             [sys.executable, "-m", "service.worker", "--worker-id", name],
-            env=worker_environment(settings), stdout=self._log_file, stderr=subprocess.STDOUT,
+            env=worker_environment(settings),
+            stdout=self._log_file,
+            stderr=subprocess.STDOUT,
         )
 
     def kill(self) -> None:
@@ -164,8 +169,13 @@ def sqlite_url(tmp_path: Path) -> str:
 
 def make_settings(url: str, tmp_path: Path, **extra: Any) -> Settings:
     return Settings(
-        data_dir=tmp_path, database_url=url, lease_s=LEASE_S, poll_interval_s=0.05,
-        max_attempts=3, workers=1, **extra,
+        data_dir=tmp_path,
+        database_url=url,
+        lease_s=LEASE_S,
+        poll_interval_s=0.05,
+        max_attempts=3,
+        workers=1,
+        **extra,
     )
 
 
@@ -212,7 +222,9 @@ def workers(tmp_path: Path) -> Iterator[Callable[[Settings, str], WorkerProcess]
 
 
 def test_worker_process_solves_like_the_engine_in_process(
-    store: Store, settings: Settings, workers: Callable[[Settings, str], WorkerProcess],
+    store: Store,
+    settings: Settings,
+    workers: Callable[[Settings, str], WorkerProcess],
     in_process_flat_table: Result,
 ) -> None:
     job = submit(store, flat_table())
@@ -224,7 +236,9 @@ def test_worker_process_solves_like_the_engine_in_process(
     expected = in_process_flat_table
     assert stored.feasible == expected.feasible and stored.status == expected.status
     assert stored.placement is not None and expected.placement is not None
-    np.testing.assert_allclose(stored.placement.matrix, expected.placement.matrix, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(
+        stored.placement.matrix, expected.placement.matrix, rtol=0, atol=1e-12
+    )
     assert stored.objective == expected.objective
     assert stored.branch == expected.branch
     assert w.stop() == 0  # SIGTERM while idle: a clean exit
@@ -232,7 +246,9 @@ def test_worker_process_solves_like_the_engine_in_process(
 
 
 def test_cancel_stops_a_running_job_and_the_worker_takes_the_next(
-    store: Store, settings: Settings, workers: Callable[[Settings, str], WorkerProcess],
+    store: Store,
+    settings: Settings,
+    workers: Callable[[Settings, str], WorkerProcess],
 ) -> None:
     slow = submit(store, slow_job())
     after = submit(store, flat_table())
@@ -248,7 +264,9 @@ def test_cancel_stops_a_running_job_and_the_worker_takes_the_next(
 
 
 def test_kill_9_mid_job_the_job_is_claimed_again_and_finishes_once(
-    store: Store, settings: Settings, store_url: str,
+    store: Store,
+    settings: Settings,
+    store_url: str,
     workers: Callable[[Settings, str], WorkerProcess],
 ) -> None:
     job = submit(store, slow_job())
@@ -267,7 +285,8 @@ def test_kill_9_mid_job_the_job_is_claimed_again_and_finishes_once(
 
 
 def test_failing_jobs_are_failed_with_a_problem_and_the_worker_goes_on(
-    sqlite_store: Store, sqlite_settings: Settings,
+    sqlite_store: Store,
+    sqlite_settings: Settings,
     workers: Callable[[Settings, str], WorkerProcess],
 ) -> None:
     store = sqlite_store
@@ -306,9 +325,8 @@ def test_a_lost_claim_writes_nothing(sqlite_store: Store, sqlite_settings: Setti
     time.sleep(0.3)
     fresh = store.claim_next("fresh", LEASE_S, 3)
     assert fresh is not None and fresh.job.id == job.id and fresh.job.attempts == 2
-    with JobRun(store, stale, 0.2) as run:
-        with pytest.raises(ClaimLost):
-            run.progress("branch 0", 0.5, 1, 10.0)
+    with JobRun(store, stale, 0.2) as run, pytest.raises(ClaimLost):
+        run.progress("branch 0", 0.5, 1, 10.0)
     outcome = Worker(store, sqlite_settings, "stale").run_job(stale)
     assert outcome == "lost"
     assert store.get_job(TENANT, job.id).status is JobStatus.RUNNING  # type: ignore[union-attr]
@@ -336,8 +354,15 @@ def test_job_preparation_resolves_custom_robots_and_caps_the_time(
 ) -> None:
     store = sqlite_store
     urdf = "<robot name='cell_arm'><link name='base_link'/></robot>"
-    store.put_robot(TENANT, "cell_arm", name="cell arm", urdf=urdf, base_link="base_link",
-                    tip_link="flange", summary={})
+    store.put_robot(
+        TENANT,
+        "cell_arm",
+        name="cell arm",
+        urdf=urdf,
+        base_link="base_link",
+        tip_link="flange",
+        summary={},
+    )
     spec = flat_table()
     spec["robot"] = {"id": "cell_arm"}
     job = resolve_robot(store, TENANT, parse_job(spec))
@@ -371,7 +396,8 @@ def test_solver_errors_say_what_without_a_traceback() -> None:
 
 
 def test_supervisor_restarts_dead_workers_and_kills_an_overdue_one(
-    sqlite_store: Store, sqlite_settings: Settings,
+    sqlite_store: Store,
+    sqlite_settings: Settings,
 ) -> None:
     store = sqlite_store
     supervisor = Supervisor(sqlite_settings, 1, store=store, hard_limit_s=1.0, drain_s=2.0)
@@ -401,7 +427,8 @@ def test_supervisor_restarts_dead_workers_and_kills_an_overdue_one(
 
 
 def test_stop_lets_a_running_job_finish_or_gives_it_back(
-    sqlite_store: Store, sqlite_settings: Settings,
+    sqlite_store: Store,
+    sqlite_settings: Settings,
 ) -> None:
     store = sqlite_store
     job = submit(store, flat_table())
