@@ -93,10 +93,11 @@ def nelder_mead(problem: Problem, X: np.ndarray, branch: int, beta: float,
 def de_candidate(problem: Problem, branch: int, beta: float, budget_s: float,
                  seed: int) -> np.ndarray | None:
     """Best point of a time-boxed differential evolution on F (larger population)."""
-    obj = TimedObjective(problem, branch, beta, budget_s=budget_s)
+    obj = TimedObjective(problem, (branch,), beta, budget_s=budget_s)
+    bounds = np.vstack([search_bounds(problem), [[0.0, 0.0]]])
     obj.start()
     try:
-        differential_evolution(lambda x: obj(np.asarray(x).T), search_bounds(problem),
+        differential_evolution(lambda x: obj(np.asarray(x).T), bounds,
                                vectorized=True, updating="deferred", seed=seed, popsize=30,
                                maxiter=100000, tol=1e-10, polish=False)
     except BudgetExhausted:

@@ -2,9 +2,10 @@
 
 The baselines minimise exactly the engine's penalised objective of eq. 24,
 
-    F(z) = f_m(expand(z)) + beta * P(expand(z))      on one IK branch,
+    F(z, b) = f_m(expand(z); b) + beta * P(expand(z); b),
 
-with ``beta`` the engine's final penalty weight, over the free placement variables ``z``:
+with ``beta`` the engine's final penalty weight, over the free placement variables ``z`` and the
+IK branch ``b`` (an integer variable: the engine searches every branch, so do the baselines):
 positions within the job's bounds, angles within theirs or [-pi, pi] where the job leaves them
 unbounded.
 """
@@ -77,30 +78,36 @@ class BudgetExhausted(Exception):
 
 @dataclass
 class TimedObjective:
-    """The penalised objective F on one branch, batched, recording the best value over time.
+    """The penalised objective F(z, b), batched, recording the best value over time.
 
     Attributes:
         problem: the placement problem.
-        branch: IK branch held along the path.
+        branches: the IK branches searched; the last column of a call's ``Z`` is the position
+            of the branch in this tuple (rounded), the others are the free variables.
         beta: penalty weight of eq. 24.
         budget_s: wall-clock seconds after :meth:`start` at which a call raises
             :class:`BudgetExhausted` (checked before each batch).
-        target: F value to reach; ``time_to_target`` records when a call first got to it.
+        targets: f_m values to reach; ``time_to`` records when a call first got to one with
+            a constraint-satisfying point (``Evaluation.satisfied``: reachable, within the
+            joint limits, clear by SD on the samples), as the engine's answer is. A point that
+            still carries a penalty can have a lower F at a finite beta (the exterior penalty
+            bounds the constrained optimum from below) and does not count.
         checkpoints: times (s after start) at which to record the best F so far.
     """
 
     problem: Problem
-    branch: int
+    branches: tuple[int, ...]
     beta: float
     budget_s: float = float("inf")
-    target: float | None = None
+    targets: tuple[float, ...] = ()
     checkpoints: tuple[float, ...] = ()
     t0: float = 0.0
     best_F: float = float("inf")
     best_z: np.ndarray | None = None
     best_f_m: float = float("nan")
     best_penalty: float = float("nan")
-    time_to_target: float | None = None
+    best_branch: int = -1
+    time_to: dict[float, float] = field(default_factory=dict)
     evaluations: int = 0
     at_checkpoint: dict[float, float] = field(default_factory=dict)
 
@@ -113,23 +120,39 @@ class TimedObjective:
         return time.perf_counter() - self.t0
 
     def __call__(self, Z: np.ndarray) -> np.ndarray:
-        """F for free-variable vectors ``Z (B, n_free)``: ``(B,)``."""
+        """F for rows ``Z (B, n_free + 1)`` (free variables, branch position): ``(B,)``.
+
+        The rows are evaluated in one batch per branch (``evaluate`` holds one branch).
+        """
         now = self.elapsed()
         self._checkpoint(now)
         if now > self.budget_s:
             raise BudgetExhausted
         Z = np.atleast_2d(Z)
-        ev = evaluate(self.problem, self.problem.variables.expand(Z), self.branch)
-        F = ev.total(self.beta)
+        which = np.clip(np.rint(Z[:, -1]), 0, len(self.branches) - 1).astype(int)
+        F = np.empty(len(Z))
+        f_m = np.empty(len(Z))
+        pen = np.empty(len(Z))
+        ok = np.empty(len(Z), dtype=bool)
+        for k in np.unique(which):
+            rows = which == k
+            ev = evaluate(self.problem, self.problem.variables.expand(Z[rows, :-1]),
+                          self.branches[k])
+            F[rows], f_m[rows], pen[rows] = ev.total(self.beta), ev.f_m, ev.penalty
+            ok[rows] = ev.satisfied(self.problem.safe_distance)
         self.evaluations += len(Z)
         i = int(np.argmin(F))
         if F[i] < self.best_F:
             self.best_F = float(F[i])
-            self.best_z = Z[i].copy()
-            self.best_f_m = float(ev.f_m[i])
-            self.best_penalty = float(ev.penalty[i])
-            if self.target is not None and self.time_to_target is None and F[i] <= self.target:
-                self.time_to_target = self.elapsed()
+            self.best_z = Z[i, :-1].copy()
+            self.best_branch = self.branches[int(which[i])]
+            self.best_f_m = float(f_m[i])
+            self.best_penalty = float(pen[i])
+        if self.targets and np.any(ok):
+            best_ok = float(np.min(f_m[ok]))
+            for target in self.targets:
+                if target not in self.time_to and best_ok <= target:
+                    self.time_to[target] = self.elapsed()
         return F
 
     def _checkpoint(self, now: float) -> None:

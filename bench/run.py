@@ -4,14 +4,16 @@ For every job in ``bench/jobs`` (or those named with ``--jobs``):
 
 a. engine: median wall time of ``engine.solve(problem)`` over ``--repeats`` runs, its f_m
    (eq. 10) and whether the certificate passed;
-b. scipy's ``differential_evolution`` on the SAME objective: on the branch the engine chose,
-   ``F(z) = evaluate(problem, expand(z), branch).total(beta)`` with the engine's final beta,
-   over the box of :func:`bench.common.search_bounds`, vectorised (one batch per generation),
-   seeded, no polish. Reported: the time it first reaches the engine's F within 1 %, the ratio
-   of that time to the engine's median time, and its best F when its budget ends
-   (``--de-factor`` times the engine's time, capped at ``--de-cap`` seconds);
-c. random search: uniform samples in the same box, batches of 256, best F after the engine's
-   time and after the DE budget;
+b. scipy's ``differential_evolution`` on the SAME problem and objective: every IK branch the
+   engine searches (an integer variable, ``integrality``), ``F(z, b) = evaluate(problem,
+   expand(z), b).total(beta)`` with the engine's final beta, over the box of
+   :func:`bench.common.search_bounds`, vectorised (one batch per branch per generation),
+   seeded, no polish. Reported: the time it first reaches the engine's F (to 0.1 %: "the same
+   objective"; and, looser, to 1 %), the ratio of that time to the engine's median time, and its
+   best F when its budget ends (``--de-factor`` times the engine's time, capped at ``--de-cap``
+   seconds);
+c. random search: uniform samples in the same box and over the branches, batches of 256, best
+   F after the engine's time and after the DE budget;
 d. cost of one objective evaluation per path sample: ``evaluate`` on 64 placements near the
    engine's optimum, divided by 64 x samples, with the job's collision scene and without;
 e. the gap of the engine's f_m to the best-known f_m of ``bench/best_known.json``.
@@ -54,7 +56,10 @@ from engine import solve  # noqa: E402
 from engine.objective import evaluate  # noqa: E402
 from engine.problem import Problem, build_problem  # noqa: E402
 
-MATCH_TOLERANCE = 0.01
+#: "The same objective": DE's F within 0.1 % of the engine's F (three significant figures).
+MATCH_TOLERANCE = 0.001
+#: Also reported, looser: within 1 %.
+LOOSE_TOLERANCE = 0.01
 RANDOM_BATCH = 256
 COST_BATCH = 64
 
@@ -79,10 +84,13 @@ class JobFigures:
     best_known: float | None
     de_budget_s: float
     de_time_to_match_s: float | None
+    de_time_to_loose_s: float | None
+    de_branch: int
     de_F: float
     de_f_m: float
     de_penalty: float
     de_evaluations: int
+    engine_evaluations: int
     rs_F_engine_budget: float
     rs_F_de_budget: float
     rs_evaluations: int
@@ -100,6 +108,12 @@ class JobFigures:
         if self.de_time_to_match_s is None:
             return None
         return self.de_time_to_match_s / self.engine_s
+
+    @property
+    def loose_ratio(self) -> float | None:
+        if self.de_time_to_loose_s is None:
+            return None
+        return self.de_time_to_loose_s / self.engine_s
 
 
 def describe_constraints(problem: Problem) -> str:
@@ -130,36 +144,49 @@ def time_engine(problem: Problem, repeats: int) -> tuple[list[float], object]:
     return times, solution
 
 
-def run_de(problem: Problem, branch: int, beta: float, target: float, budget_s: float,
+def branch_bounds(problem: Problem) -> tuple[tuple[int, ...], np.ndarray]:
+    """The branches the engine searches and the box of (free variables, branch position)."""
+    branches = problem.settings.branches or tuple(range(len(problem.robot.ik.branches)))
+    box = np.vstack([search_bounds(problem), [[0.0, len(branches) - 1.0]]])
+    return tuple(branches), box
+
+
+def run_de(problem: Problem, beta: float, targets: tuple[float, ...], budget_s: float,
            seed: int) -> TimedObjective:
-    """Differential evolution on F until it converges or ``budget_s`` is spent."""
-    bounds = search_bounds(problem)
-    obj = TimedObjective(problem, branch, beta, budget_s=budget_s, target=target)
+    """Differential evolution on F(z, b) until ``budget_s`` is spent."""
+    branches, bounds = branch_bounds(problem)
+    obj = TimedObjective(problem, branches, beta, budget_s=budget_s, targets=targets)
 
     def F(x: np.ndarray) -> np.ndarray:
-        # scipy hands a vectorised objective x of shape (n_free, population).
+        # scipy hands a vectorised objective x of shape (n_free + 1, population).
         return obj(np.asarray(x).T)
 
+    integrality = np.zeros(len(bounds), dtype=bool)
+    integrality[-1] = True
     obj.start()
     try:
         differential_evolution(F, bounds, vectorized=True, updating="deferred", seed=seed,
-                               maxiter=100000, tol=0.0, atol=0.0, polish=False)
+                               maxiter=100000, tol=0.0, atol=0.0, polish=False,
+                               integrality=integrality)
     except BudgetExhausted:
         pass
     obj.finish()
     return obj
 
 
-def run_random(problem: Problem, branch: int, beta: float, engine_s: float, budget_s: float,
+def run_random(problem: Problem, beta: float, engine_s: float, budget_s: float,
                seed: int) -> TimedObjective:
-    """Uniform random search in the box; best F at the engine's time and at ``budget_s``."""
-    bounds = search_bounds(problem)
+    """Uniform random search in the box and over the branches; best F at the engine's time
+    and at ``budget_s``."""
+    branches, bounds = branch_bounds(problem)
     rng = np.random.default_rng(seed)
-    obj = TimedObjective(problem, branch, beta, budget_s=budget_s, checkpoints=(engine_s,))
+    obj = TimedObjective(problem, branches, beta, budget_s=budget_s, checkpoints=(engine_s,))
     obj.start()
     try:
         while True:
-            obj(rng.uniform(bounds[:, 0], bounds[:, 1], size=(RANDOM_BATCH, len(bounds))))
+            Z = rng.uniform(bounds[:, 0], bounds[:, 1], size=(RANDOM_BATCH, len(bounds)))
+            Z[:, -1] = rng.integers(0, len(branches), size=RANDOM_BATCH)
+            obj(Z)
     except BudgetExhausted:
         pass
     obj.finish()
@@ -192,8 +219,9 @@ def bench_job(name: str, repeats: int, de_factor: float, de_cap: float, best: di
     print(f"  engine {engine_s:.2f} s (runs {', '.join(f'{t:.2f}' for t in times)}), "
           f"f_m {o.objective:.5g}, branch {o.branch}, feasible {sol.feasible}; "
           f"baselines {budget:.1f} s each", flush=True)
-    de = run_de(problem, o.branch, o.beta, F_engine * (1 + MATCH_TOLERANCE), budget, seed=0)
-    rs = run_random(problem, o.branch, o.beta, engine_s, budget, seed=0)
+    tight, loose = o.objective * (1 + MATCH_TOLERANCE), o.objective * (1 + LOOSE_TOLERANCE)
+    de = run_de(problem, o.beta, (tight, loose), budget, seed=0)
+    rs = run_random(problem, o.beta, engine_s, budget, seed=0)
     us = evaluation_cost(problem, o.X, o.branch)
     us_nc = evaluation_cost(replace(problem, scene=None), o.X, o.branch)
     bk = best.get(name, {}).get("objective")
@@ -203,8 +231,10 @@ def bench_job(name: str, repeats: int, de_factor: float, de_cap: float, best: di
         constraints=describe_constraints(problem), engine_s=engine_s, engine_times=times,
         engine_f_m=o.objective, engine_F=F_engine, branch=o.branch, beta=o.beta,
         feasible=sol.feasible, best_known=bk, de_budget_s=budget,
-        de_time_to_match_s=de.time_to_target, de_F=de.best_F, de_f_m=de.best_f_m,
+        de_time_to_match_s=de.time_to.get(tight), de_time_to_loose_s=de.time_to.get(loose),
+        de_branch=de.best_branch, de_F=de.best_F, de_f_m=de.best_f_m,
         de_penalty=de.best_penalty, de_evaluations=de.evaluations,
+        engine_evaluations=int(sol.timings["evaluations"]),
         rs_F_engine_budget=rs.at_checkpoint[engine_s], rs_F_de_budget=rs.best_F,
         rs_evaluations=rs.evaluations, us_per_sample=us, us_per_sample_nocoll=us_nc,
     )
@@ -218,7 +248,8 @@ def fmt(x: float | None, spec: str = ".4g", missing: str = "-") -> str:
 
 
 HEADER = ("job", "robot", "frames", "coll", "constraints", "engine s", "engine f_m",
-          "best-known f_m", "gap %", "DE t-match s", "DE/engine", "DE final F",
+          "best-known f_m", "gap %", "DE t-match s", "DE/engine", "DE/engine at 1 %",
+          "DE final F",
           "RS F @engine t", "RS F @DE t", "us/sample", "us/sample no coll", "feasible")
 
 
@@ -228,10 +259,14 @@ def row(f: JobFigures) -> list[str]:
         de_t, ratio = f"> {f.de_budget_s:.1f}", f"> {f.de_budget_s / f.engine_s:.1f}"
     else:
         de_t, ratio = f"{f.de_time_to_match_s:.2f}", f"{f.ratio:.1f}"
+    if f.de_time_to_loose_s is None:
+        loose = f"> {f.de_budget_s / f.engine_s:.1f}"
+    else:
+        loose = f"{f.loose_ratio:.1f}"
     de_final = fmt(f.de_F) + ("" if f.de_penalty == 0 else " (pen)")
     return [f.name, f.robot, str(f.frames), "on" if f.collision else "off", f.constraints,
             f"{f.engine_s:.2f}", fmt(f.engine_f_m), fmt(f.best_known), fmt(f.gap_pct, "+.2f"),
-            de_t, ratio, de_final, fmt(f.rs_F_engine_budget), fmt(f.rs_F_de_budget),
+            de_t, ratio, loose, de_final, fmt(f.rs_F_engine_budget), fmt(f.rs_F_de_budget),
             f"{f.us_per_sample:.1f}", f"{f.us_per_sample_nocoll:.1f}",
             "yes" if f.feasible else "NO"]
 
@@ -285,11 +320,15 @@ Columns:
 - **best-known f_m**: from `bench/best_known.json` (long multi-start run, `bench/best_known.py`);
   **gap %** = (engine - best-known) / best-known. Target: within 1 %.
 - **DE t-match s**: seconds scipy `differential_evolution` (vectorised, `updating='deferred'`,
-  seed 0, default popsize 15 x n_free, no polish) needs to first reach F <= 1.01 x the engine's F
-  on the same objective `F = f_m + beta P` (engine's branch and final beta); `> b`: not within
-  its budget b = min({args.de_factor:g} x engine s, {args.de_cap:g} s). **DE/engine**: that time /
-  engine s (target >= 10). **DE final F**: its best F at the end of the budget; `(pen)` means
-  that point still carries a penalty (infeasible on the samples).
+  seed 0, default popsize 15 x variables, no polish) needs to first find a placement that meets
+  every constraint on the samples with f_m <= 1.001 x the engine's f_m ("the same objective", to
+  0.1 %), minimising the same `F = f_m + beta P` (engine's final beta) over the free variables
+  AND the IK branch (an integer variable: the engine searches every branch, so does DE);
+  `> b`: not within its budget b = min({args.de_factor:g} x engine s, {args.de_cap:g} s).
+  **DE/engine**: that time / engine s (target >= 10); **at 1 %**: the same ratio for
+  f_m <= 1.01 x the engine's. **DE final F**: its best F at the end of the budget; `(pen)`
+  means that point still carries a penalty (at a finite beta the exterior penalty lets a
+  slightly infeasible point score below the constrained optimum; it does not count as a match).
 - **RS F**: uniform random search in the same box (batches of {RANDOM_BATCH}), best F after the
   engine's time and after the DE budget.
 - **us/sample**: median wall time of one batched `evaluate` of {COST_BATCH} placements near the
@@ -301,20 +340,21 @@ Columns:
 Targets: engine under 1 s for jobs up to 40 frames with collision; gap within 1 %; DE needs at
 least 10x the engine's time; at most 30 us per sample.
 
-Reading the DE columns: DE is handed the engine's branch and final beta, so it searches one of
-the robot's 8 IK branches while the engine's time covers all of them (plus the certificate). On
-jobs with 3-4 free variables (flat-table jobs) one DE generation of 45-60 points already lands
-within 1 % of the engine's objective; a DE that had to find the branch too would need about the
-branch count times longer.
+Reading the DE columns: both methods evaluate the same batched objective; the engine needs far
+fewer evaluations (see "engine evals" below) but makes them in small batches (one point and its
+finite-difference stencil per call), where numpy's per-call overhead dominates, while DE
+evaluates a whole generation per call. On jobs with 3-4 free variables DE's generations are
+small and it closes in quickly.
 
 Engine details per job (branch, final beta, DE and random-search evaluation counts, DE's f_m and
 penalty at its best point):
 
-| job | samples | branch | beta | engine runs s | DE evals | DE f_m | DE penalty | RS evals |
-|---|---|---|---|---|---|---|---|---|
+| job | samples | branch | beta | engine runs s | engine evals | DE evals | DE branch | DE f_m | DE penalty | RS evals |
+|---|---|---|---|---|---|---|---|---|---|---|
 """ + "\n".join(
         f"| {f.name} | {f.samples} | {f.branch} | {f.beta:.3g} | "
-        f"{', '.join(f'{t:.2f}' for t in f.engine_times)} | {f.de_evaluations} | "
+        f"{', '.join(f'{t:.2f}' for t in f.engine_times)} | {f.engine_evaluations} | "
+        f"{f.de_evaluations} | {f.de_branch} | "
         f"{fmt(f.de_f_m)} | {fmt(f.de_penalty, '.3g')} | {f.rs_evaluations} |" for f in figs
     ) + "\n"
     (BENCH / "RESULTS.md").write_text(text)
