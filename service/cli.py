@@ -346,6 +346,28 @@ def _refused(response: Any) -> int:
     return EXIT_FAILURE
 
 
+#: While following a job, this many failed polls in a row (the service restarting, a 503 while
+#: its database is away) are waited out before ``submit`` gives up.
+POLL_RETRIES = 20
+
+
+def _get_patiently(client: Any, url: str) -> Any:
+    """GET, waiting out a service that is briefly away (connection refused, 502/503/504)."""
+    import httpx
+
+    for attempt in range(POLL_RETRIES):
+        try:
+            response = client.get(url)
+        except httpx.TransportError:
+            if attempt == POLL_RETRIES - 1:
+                raise
+        else:
+            if response.status_code not in (502, 503, 504) or attempt == POLL_RETRIES - 1:
+                return response
+        time.sleep(min(2.0, 0.1 * 2**attempt))
+    raise AssertionError("unreachable")
+
+
 def _follow(client: Any, job_id: str, out: Path, quiet: bool, timeout_s: float | None) -> int:
     """Poll the job to its end, showing progress; write the result like ``cellplace solve``."""
     from schemas.result import Result
@@ -354,7 +376,7 @@ def _follow(client: Any, job_id: str, out: Path, quiet: bool, timeout_s: float |
     interval = 0.1
     last_shown: tuple[Any, ...] | None = None
     while True:
-        response = client.get(f"/v1/jobs/{job_id}")
+        response = _get_patiently(client, f"/v1/jobs/{job_id}")
         if response.status_code >= 400:
             return _refused(response)
         job = response.json()
@@ -395,7 +417,7 @@ def _follow(client: Any, job_id: str, out: Path, quiet: bool, timeout_s: float |
         problem = job.get("error")
         _print_problem(problem, f"job {job_id} failed")
         return EXIT_INVALID if _is_invalid_input(problem) else EXIT_FAILURE
-    response = client.get(f"/v1/jobs/{job_id}/result")
+    response = _get_patiently(client, f"/v1/jobs/{job_id}/result")
     if response.status_code >= 400:
         return _refused(response)
     return _report_result(Result.model_validate(response.json()), out)
