@@ -51,7 +51,6 @@ def _get(ctx: Context, tenant: str, job_id: str) -> JobRecord:
     summary="Submit a placement job",
     status_code=202,
     response_model=JobResource,
-    dependencies=[Depends(require_json)],
     responses={
         202: {"description": "Accepted and queued.", "headers": _LOCATION},
         200: {
@@ -80,6 +79,7 @@ def create_job(
     response: Response,
     ctx: Context,
     tenant: Tenant,
+    _media_type: Annotated[None, Depends(require_json)],
     job: Annotated[Job, Body(openapi_examples={"bracket seam": {"value": EXAMPLE_JOB}})],
     idempotency_key: Annotated[
         str | None,

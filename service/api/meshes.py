@@ -60,7 +60,6 @@ def _field_of(error_field: str) -> str:
     summary="Upload a part mesh (STL or OBJ)",
     status_code=201,
     response_model=MeshResource,
-    dependencies=[Depends(require_multipart)],
     responses={
         201: {
             "description": "Stored; `id` is what jobs give as `part.mesh_id`.",
@@ -90,6 +89,7 @@ def upload_mesh(
     response: Response,
     ctx: Context,
     tenant: Tenant,
+    _media_type: Annotated[None, Depends(require_multipart)],
     file: Annotated[
         UploadFile, File(description="The mesh file: binary or ASCII STL, or Wavefront OBJ.")
     ],

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import json
 import logging
+import re
 from collections.abc import Mapping, Sequence
 from http import HTTPStatus
 from typing import Any
@@ -199,6 +200,8 @@ def dotted_field(loc: Sequence[str | int]) -> str:
     return text
 
 
+_HTTP_METHODS = frozenset({"GET", "PUT", "POST", "DELETE", "OPTIONS", "HEAD", "PATCH", "TRACE"})
+
 #: Request parts FastAPI puts first in an error location, and how we name them to the client.
 _LOCATIONS = {"query", "header", "path", "cookie", "body"}
 
@@ -278,6 +281,23 @@ async def _on_problem(request: Request, exc: Exception) -> Response:
     return problem_response(request, exc)
 
 
+def _allowed_methods(request: Request) -> str:
+    """Every method the API documents on this path, from its OpenAPI document.
+
+    Starlette's own 405 names only the methods of the first route that matched the path (GET
+    for ``/v1/jobs/{job_id}``, which also takes DELETE); RFC 9110 wants them all.
+    """
+    path = request.url.path
+    methods: set[str] = set()
+    for template, item in request.app.openapi().get("paths", {}).items():
+        pattern = "^" + re.sub(r"\\{[^/]+?\\}", "[^/]+", re.escape(template)) + "$"
+        if re.match(pattern, path):
+            methods |= {m.upper() for m in item if m.upper() in _HTTP_METHODS}
+    if "GET" in methods:
+        methods.add("HEAD")
+    return ", ".join(sorted(methods))
+
+
 async def _on_http_error(request: Request, exc: Exception) -> Response:
     assert isinstance(exc, StarletteHTTPException)
     status = exc.status_code
@@ -287,7 +307,8 @@ async def _on_http_error(request: Request, exc: Exception) -> Response:
     if status == 404 and detail is None:
         detail = f"no resource at {request.url.path}; the API's routes are listed in /openapi.json"
     elif status == 405:
-        allowed = (exc.headers or {}).get("Allow", "")
+        allowed = _allowed_methods(request) or (exc.headers or {}).get("Allow", "")
+        exc.headers = {**(exc.headers or {}), "Allow": allowed}
         detail = f"{request.method} is not allowed on {request.url.path}; allowed: {allowed}"
     elif status == 400 and detail == "There was an error parsing the body":
         detail = "the request body could not be read as the declared content type"

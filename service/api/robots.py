@@ -117,7 +117,6 @@ def robot_summary(body: CustomRobotIn) -> dict[str, Any]:
     summary="Add a custom robot from a URDF",
     status_code=201,
     response_model=RobotResource,
-    dependencies=[Depends(require_json)],
     responses={
         201: {
             "description": "Loaded and stored; jobs can name it as `robot.id`.",
@@ -144,7 +143,12 @@ def robot_summary(body: CustomRobotIn) -> dict[str, Any]:
     },
 )
 def create_robot(
-    request: Request, response: Response, ctx: Context, tenant: Tenant, body: CustomRobotIn
+    request: Request,
+    response: Response,
+    ctx: Context,
+    tenant: Tenant,
+    _media_type: Annotated[None, Depends(require_json)],
+    body: CustomRobotIn,
 ) -> RobotResource:
     """Validate the URDF by loading it exactly as a job's robot would be loaded (chain from
     `base_link` to `tip_link`, 6 or 7 revolute joints, collision primitives as capsules), then

@@ -1,0 +1,155 @@
+"""The request body limit: a pure ASGI middleware that answers 413 while the body streams in,
+without reading the rest of it."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+from collections.abc import AsyncIterator, Iterator
+from typing import Any
+
+import httpx
+import pytest
+from fastapi.testclient import TestClient
+from starlette.types import Message, Receive, Scope, Send
+
+from service.api.app import create_app
+from service.api.body_limit import BodyLimitMiddleware
+from service.settings import Settings
+from service.store import Store
+
+LIMIT = 100
+
+
+async def read_everything(scope: Scope, receive: Receive, send: Send) -> None:
+    """An ASGI app that reads the whole body, then answers 200 with its length."""
+    size = 0
+    while True:
+        message = await receive()
+        size += len(message.get("body", b""))
+        if not message.get("more_body", False):
+            break
+    body = str(size).encode()
+    await send({"type": "http.response.start", "status": 200, "headers": []})
+    await send({"type": "http.response.body", "body": body})
+
+
+def run(
+    chunks: list[bytes], headers: list[tuple[bytes, bytes]] | None = None
+) -> tuple[list[Message], int]:
+    """Send ``chunks`` through the middleware; (messages sent back, chunks it asked for)."""
+    asked = 0
+    sent: list[Message] = []
+
+    async def receive() -> Message:
+        nonlocal asked
+        asked += 1
+        i = asked - 1
+        return {"type": "http.request", "body": chunks[i], "more_body": i < len(chunks) - 1}
+
+    async def send(message: Message) -> None:
+        sent.append(message)
+
+    scope: Scope = {"type": "http", "method": "POST", "path": "/v1/jobs", "headers": headers or []}
+    asyncio.run(BodyLimitMiddleware(read_everything, LIMIT)(scope, receive, send))
+    return sent, asked
+
+
+def problem_of(sent: list[Message]) -> dict[str, Any]:
+    start, body = sent
+    assert start["status"] == 413
+    headers = dict(start["headers"])
+    assert headers[b"content-type"] == b"application/problem+json"
+    assert headers[b"connection"] == b"close"
+    problem: dict[str, Any] = json.loads(body["body"])
+    return problem
+
+
+def test_streamed_body_over_the_limit_stops_at_the_chunk_that_crosses_it() -> None:
+    sent, asked = run([b"x" * 40] * 10)  # 400 bytes in 40-byte chunks, no Content-Length
+    problem = problem_of(sent)
+    assert asked == 3  # 40, 80, 120 > 100: the remaining 7 chunks are never read
+    assert problem["status"] == 413 and problem["type"].endswith("/body-too-large")
+    assert problem["max_body_bytes"] == LIMIT and problem["instance"] == "/v1/jobs"
+
+
+def test_declared_content_length_over_the_limit_is_refused_before_reading() -> None:
+    sent, asked = run([b"x" * 40], headers=[(b"content-length", b"101")])
+    assert asked == 0
+    assert "Content-Length is 101 bytes" in problem_of(sent)["detail"]
+
+
+def test_a_content_length_that_lies_is_caught_while_streaming() -> None:
+    sent, asked = run([b"x" * 60] * 3, headers=[(b"content-length", b"50")])
+    assert asked == 2 and problem_of(sent)["status"] == 413
+
+
+def test_bodies_up_to_the_limit_pass_untouched() -> None:
+    sent, asked = run([b"x" * 50, b"y" * 50])
+    assert asked == 2 and sent[0]["status"] == 200 and sent[1]["body"] == b"100"
+
+
+def test_non_http_scopes_pass_through() -> None:
+    seen: list[str] = []
+
+    async def app(scope: Scope, receive: Receive, send: Send) -> None:
+        seen.append(scope["type"])
+
+    async def nothing() -> Message:
+        return {}
+
+    async def drop(message: Message) -> None:
+        return None
+
+    asyncio.run(BodyLimitMiddleware(app, 1)({"type": "lifespan"}, nothing, drop))
+    assert seen == ["lifespan"]
+
+
+# ------------------------------------------------------------------------ in the real app
+
+
+@pytest.fixture
+def client(store: Store) -> Iterator[TestClient]:
+    app = create_app(Settings(api_keys=[], max_body_bytes=4096), store)
+    with TestClient(app, raise_server_exceptions=False) as test_client:
+        yield test_client
+
+
+def test_chunked_job_over_the_limit_is_413_and_not_read_to_the_end(store: Store) -> None:
+    # httpx's ASGI transport hands the app one chunk per receive(), as a server would; the
+    # TestClient would read the whole body first and hide whether the app stopped early.
+    app = create_app(Settings(api_keys=[], max_body_bytes=4096), store)
+    produced = 0
+
+    async def body() -> AsyncIterator[bytes]:
+        nonlocal produced
+        yield b'{"name": "'
+        for _ in range(1000):  # 1 MB in 1 kB chunks
+            produced += 1
+            yield b"x" * 1024
+        yield b'"}'
+
+    async def post() -> httpx.Response:
+        transport = httpx.ASGITransport(app=app)
+        async with httpx.AsyncClient(transport=transport, base_url="http://api") as client:
+            return await client.post(
+                "/v1/jobs", content=body(), headers={"content-type": "application/json"}
+            )
+
+    response = asyncio.run(post())
+    assert response.status_code == 413
+    assert response.headers["content-type"].startswith("application/problem+json")
+    assert response.json()["max_body_bytes"] == 4096
+    assert produced < 10  # the client's stream was not drained
+    assert store.list_jobs("public").items == []
+
+
+def test_mesh_upload_over_the_limit_is_413(client: TestClient) -> None:
+    response = client.post("/v1/meshes", files={"file": ("big.stl", b"\0" * 10_000)})
+    assert response.status_code == 413
+    assert "POST /v1/meshes" in response.json()["detail"]
+
+
+def test_requests_under_the_limit_work(client: TestClient) -> None:
+    assert client.post("/v1/robots", json={"id": "x"}).status_code == 422
+    assert client.get("/healthz").status_code == 200
