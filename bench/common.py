@@ -65,6 +65,27 @@ def search_bounds(problem: Problem) -> np.ndarray:
     return np.column_stack([lo[free], hi[free]])
 
 
+RESULTS = BENCH / "RESULTS.md"
+
+
+def write_section(name: str, text: str) -> None:
+    """Put ``text`` into ``bench/RESULTS.md`` between the markers of section ``name``.
+
+    The engine bench (run.py) and the service bench (service_latency.py) each own a section,
+    so running one keeps the other's figures.
+    """
+    begin, end = f"<!-- begin {name} -->", f"<!-- end {name} -->"
+    block = f"{begin}\n{text.rstrip()}\n{end}\n"
+    old = RESULTS.read_text() if RESULTS.exists() else ""
+    if begin in old and end in old:
+        a = old.index(begin)
+        b = old.index(end) + len(end)
+        new = old[:a] + block.rstrip("\n") + old[b:]
+    else:
+        new = (old.rstrip("\n") + "\n\n" if old else "") + block
+    RESULTS.write_text(new)
+
+
 def load_best_known() -> dict[str, dict]:
     """``bench/best_known.json`` as a dict (empty if it does not exist yet)."""
     if BEST_KNOWN.exists():

@@ -48,6 +48,7 @@ from bench.common import (  # noqa: E402
     BudgetExhausted,
     TimedObjective,
     job_names,
+    write_section,
     load_best_known,
     load_job,
     search_bounds,
@@ -357,7 +358,7 @@ penalty at its best point):
         f"{f.de_evaluations} | {f.de_branch} | "
         f"{fmt(f.de_f_m)} | {fmt(f.de_penalty, '.3g')} | {f.rs_evaluations} |" for f in figs
     ) + "\n"
-    (BENCH / "RESULTS.md").write_text(text)
+    write_section("engine", text)
 
 
 def main(argv: list[str] | None = None) -> None:
