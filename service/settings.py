@@ -66,6 +66,13 @@ class Settings(BaseSettings):
     poll_interval_s: float = Field(
         default=0.2, gt=0, description="How often an idle worker looks for a queued job, seconds."
     )
+    worker_nice: int = Field(
+        default=10,
+        ge=0,
+        le=19,
+        description="Niceness added to local worker processes (0-19), so the API on the same "
+        "machine answers status polls promptly while every core solves.",
+    )
     max_body_bytes: int = Field(
         default=32 * 1024 * 1024,
         gt=0,

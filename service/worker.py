@@ -491,6 +491,9 @@ def main(argv: list[str] | None = None) -> int:
         stream=sys.stderr,
     )
     settings = Settings()
+    if settings.worker_nice and hasattr(os, "nice"):
+        # Solving is batch work; the API process beside it serves people and dashboards.
+        os.nice(settings.worker_nice)
     warm_up()
     store = Store(settings.store_url())
     channel = StatusChannel(args.status_fd)

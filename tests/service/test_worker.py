@@ -405,6 +405,10 @@ def test_supervisor_restarts_dead_workers_and_kills_an_overdue_one(
     try:
         wait_for("the worker to start", lambda: supervisor.alive_count() == 1)
         pid = supervisor.pids()[0]
+        assert pid is not None
+        # Workers solve at a lower CPU priority than the API beside them.
+        nice = min(19, os.getpriority(os.PRIO_PROCESS, 0) + sqlite_settings.worker_nice)
+        wait_for("the worker's niceness", lambda: os.getpriority(os.PRIO_PROCESS, pid) == nice)
         overdue = submit(store, slow_job())
         failed = wait_status(store, overdue.id, JobStatus.FAILED, JobStatus.SUCCEEDED)
         assert failed.status is JobStatus.FAILED and failed.error is not None
