@@ -132,7 +132,7 @@ class ClaimLost(_Stop):
 
 
 class Released(_Stop):
-    """The worker is stopping and gives the job up; it is claimed again after its lease."""
+    """The worker is stopping and gives the job back to the queue (``Store.release``)."""
 
 
 def resolve_robot(store: Store, tenant: str, job: Job) -> Job:
@@ -422,7 +422,7 @@ class Worker:
             except ClaimLost:
                 outcome = "lost"
             except Released:
-                outcome = "released"
+                outcome = "released" if self.store.release(claim.token) else "lost"
             except InvalidJob as exc:
                 stored = self.store.fail(claim.token, invalid_job_problem(exc))
                 outcome = "failed" if stored else "lost"

@@ -691,6 +691,25 @@ class Store:
         """The worker stopped on a cancel request; False when the claim is lost."""
         return self._terminal(token, {"status": JobStatus.CANCELLED.value})
 
+    def release(self, token: str) -> bool:
+        """Give a running job back to the queue (its worker is shutting down): queued again at
+        once, this claim's attempt not counted; progress is kept. False when the claim is lost."""
+        now = utcnow()
+        with self._transaction(writes=True) as connection:
+            changed = connection.execute(
+                update(jobs)
+                .where(self._fenced(token))
+                .values(
+                    status=JobStatus.QUEUED.value,
+                    attempts=jobs.c.attempts - 1,
+                    worker_id=None,
+                    lease_token=None,
+                    lease_expires_at=None,
+                    updated_at=now,
+                )
+            )
+        return changed.rowcount > 0
+
     # -- meshes -------------------------------------------------------------------------------
     def put_mesh(
         self,

@@ -628,3 +628,17 @@ def test_ulids_are_time_ordered_crockford_base32() -> None:
     later = new_ulid()
     assert len(earlier) == 26 and set(earlier) <= set("0123456789ABCDEFGHJKMNPQRSTVWXYZ")
     assert earlier[:10] < later[:10]  # the first 10 digits are the millisecond clock
+
+
+def test_release_gives_a_running_job_back_without_counting_the_attempt(store: Store) -> None:
+    job, _ = store.create_job("t1", {"a": 1}, name=None, robot_id="ur5e")
+    claim = store.claim_next("w1", 30.0, 3)
+    assert claim is not None and claim.job.id == job.id and claim.job.attempts == 1
+    assert store.release(claim.token) is True
+    back = store.get_job("t1", job.id)
+    assert back is not None and back.status is JobStatus.QUEUED and back.attempts == 0
+    assert store.release(claim.token) is False  # the old token is spent
+    assert store.finish(claim.token, {"x": 1}, True) is False
+    again = store.claim_next("w2", 30.0, 3)
+    assert again is not None and again.job.id == job.id and again.job.attempts == 1
+    assert again.token != claim.token

@@ -445,10 +445,10 @@ def test_stop_lets_a_running_job_finish_or_gives_it_back(
     slow = submit(store, slow_job())
     with Supervisor(sqlite_settings, 1, store=store, drain_s=0.0) as supervisor:
         wait_running_with_progress(store, slow.id)
-    # No time to drain: the worker dropped the job, wrote nothing, and the job comes back
-    # to the next worker once its lease runs out.
+    # No time to drain: the worker gave the job back to the queue, wrote no result, and the
+    # next worker takes it at once; the given-back claim does not count as an attempt.
     left = store.get_job(TENANT, slow.id)
-    assert left is not None and left.status is JobStatus.RUNNING
+    assert left is not None and left.status is JobStatus.QUEUED and left.attempts == 0
     assert store.get_result(TENANT, slow.id) is None
-    claim = wait_for("the lease to run out", lambda: store.claim_next("next", LEASE_S, 3))
-    assert claim.job.id == slow.id and claim.job.attempts == 2
+    claim = store.claim_next("next", LEASE_S, 3)
+    assert claim is not None and claim.job.id == slow.id and claim.job.attempts == 1
