@@ -77,17 +77,23 @@ class PhaseProgress:
         self.lo, self.hi = lo, hi
         self.start, self.width = lo, 0.0
         self.reported = lo
+        self.objective = True
 
-    def phase(self, start: float, width: float) -> None:
-        """The next runs report inside ``[start, start + width)`` of this span (0..1 units)."""
+    def phase(self, start: float, width: float, objective: bool = True) -> None:
+        """The next runs report inside ``[start, start + width)`` of this span (0..1 units).
+
+        ``objective=False`` withholds their objective values (screening runs on a coarse path,
+        whose f_m is not comparable with the whole path's).
+        """
         self.start = self.lo + (self.hi - self.lo) * start
         self.width = (self.hi - self.lo) * width
+        self.objective = objective
 
     def __call__(self, stage: str, fraction: float, iteration: int, best: float | None) -> None:
         f = self.start + self.width * min(max(fraction, 0.0), 1.0)
         self.reported = max(self.reported, min(f, self.hi))
         if self.progress is not None:
-            self.progress(stage, self.reported, iteration, best)
+            self.progress(stage, self.reported, iteration, best if self.objective else None)
 
 
 def _rank(o: BranchOutcome) -> tuple[bool, float]:
@@ -134,7 +140,7 @@ def solve_single(
             start = initial_placements(screening, b, count=1)[0]
         name = f"{label}screening branch {b} ({robot.ik.branches[b]})"
         report.phase(PhaseProgress.SCREEN_SHARE * i / len(branches),
-                     PhaseProgress.SCREEN_SHARE / len(branches))
+                     PhaseProgress.SCREEN_SHARE / len(branches), objective=False)
         screened.append(run_branch(screening, b, start, time.monotonic() + share, report, name,
                                    max_stages=1, inner_iterations=SCREEN_ITERATIONS,
                                    max_calls=SCREEN_CALLS))

@@ -27,3 +27,6 @@ def test_progress_is_monotone_and_ends_done(case: str) -> None:
     assert any(s.startswith("certifying branch") for s in stages)
     # The bar spreads over the solve, not a jump from 0 to 1 at the end.
     assert any(0.2 < f < 0.9 for f in fractions)
+    # Screening runs on a coarse path: its f_m is not the whole path's, so it is not shown.
+    assert all(best is None for s, _, _, best in seen if s.startswith("screening"))
+    assert seen[-1][3] is not None
