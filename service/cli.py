@@ -6,6 +6,9 @@ submit jobs to it.
 - ``cellplace serve``: the HTTP API and local worker processes (:mod:`service.supervisor`).
 - ``cellplace submit JOB.json [--wait]``: send a job to a running service, follow it, write
   DIR/result.json.
+- ``cellplace demo [JOB.json]``: start the service (as ``serve`` would, on a free local port),
+  submit the job over HTTP, follow it to its end, write DIR/result.json, and stop the service
+  (or keep it running with ``--keep-serving``): the whole product on the embedded default.
 
 Exit codes of ``solve`` and ``submit --wait``: 0 feasible (or feasible when subdivided),
 3 infeasible (the diagnosis is printed and written to result.json), 2 invalid input (the message
@@ -423,6 +426,75 @@ def _follow(client: Any, job_id: str, out: Path, quiet: bool, timeout_s: float |
     return _report_result(Result.model_validate(response.json()), out)
 
 
+# ------------------------------------------------------------------------------------- demo
+
+#: The job ``cellplace demo`` runs when none is named: the paper's box seam (examples/).
+DEMO_JOB = Path(__file__).resolve().parents[1] / "examples" / "paper_box_seam.json"
+
+
+def _demo(args: argparse.Namespace) -> int:
+    import signal
+    import subprocess
+
+    import httpx
+
+    job = Path(args.job) if args.job else DEMO_JOB
+    if not job.is_file():
+        print(f"error: cannot read job file {job}; name one: cellplace demo JOB.json",
+              file=sys.stderr)
+        return EXIT_INVALID
+    # The port is chosen here so the URL is known before the service prints it.
+    sock = _bind("127.0.0.1", 0)
+    port = sock.getsockname()[1]
+    sock.close()
+    env = dict(os.environ)
+    env.setdefault("CELLPLACE_LOG_LEVEL", "warning")
+    cmd = [sys.executable, "-m", "service.cli", "serve", "--port", str(port)]
+    if args.data_dir:
+        cmd += ["--data-dir", args.data_dir]
+    if args.workers is not None:
+        cmd += ["--workers", str(args.workers)]
+    server = subprocess.Popen(cmd, env=env)
+    url = f"http://127.0.0.1:{port}"
+    try:
+        deadline = time.monotonic() + 120.0
+        while True:
+            if server.poll() is not None:
+                print(f"error: the service exited with {server.returncode} before it was ready",
+                      file=sys.stderr)
+                return EXIT_FAILURE
+            try:
+                if httpx.get(url + "/readyz", timeout=2.0).status_code == 200:
+                    break
+            except httpx.HTTPError:
+                pass
+            if time.monotonic() > deadline:
+                print("error: the service was not ready within 120 s", file=sys.stderr)
+                return EXIT_FAILURE
+            time.sleep(0.2)
+        print(f"cellplace demo: service ready at {url} (API docs: {url}/docs); submitting {job}",
+              file=sys.stderr, flush=True)
+        submit = argparse.Namespace(job=str(job), url=url, api_key=None, wait=True, out=args.out,
+                                    quiet=args.quiet, timeout=None, idempotency_key=None)
+        code = _submit(submit)
+        if args.keep_serving and code in (EXIT_FEASIBLE, EXIT_INFEASIBLE):
+            print(f"cellplace demo: the service keeps running at {url}; Ctrl-C stops it",
+                  file=sys.stderr, flush=True)
+            try:
+                server.wait()
+            except KeyboardInterrupt:
+                pass
+        return code
+    finally:
+        if server.poll() is None:
+            server.send_signal(signal.SIGTERM)
+            try:
+                server.wait(timeout=60)
+            except subprocess.TimeoutExpired:
+                server.kill()
+                server.wait()
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="cellplace", description="Optimal part placement for path-specific robot operations."
@@ -488,6 +560,26 @@ def build_parser() -> argparse.ArgumentParser:
         help="Idempotency-Key header: a retried submit returns the same job",
     )
     sb.set_defaults(func=_submit)
+
+    dm = sub.add_parser(
+        "demo",
+        help="start the service, submit a job over HTTP, wait for the result",
+        description="Start `cellplace serve` on a free local port, submit JOB (default: the "
+        "paper's box seam) over HTTP, follow its progress, write DIR/result.json and stop the "
+        "service. Same exit codes as `cellplace submit --wait`.",
+    )
+    dm.add_argument("job", nargs="?", default=None,
+                    help=f"job JSON file (default: {DEMO_JOB.relative_to(DEMO_JOB.parents[1])})")
+    dm.add_argument("--out", default="out", help="output directory (default: out)")
+    dm.add_argument("--data-dir", default=None,
+                    help="the service's data directory (default: CELLPLACE_DATA_DIR or "
+                    "./cellplace-data)")
+    dm.add_argument("--workers", type=int, default=None,
+                    help="worker processes (default: cores - 1, at least 1)")
+    dm.add_argument("--keep-serving", action="store_true",
+                    help="leave the service running after the job (Ctrl-C stops it)")
+    dm.add_argument("--quiet", action="store_true", help="no progress on stderr")
+    dm.set_defaults(func=_demo)
     return parser
 
 

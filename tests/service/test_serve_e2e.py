@@ -286,3 +286,23 @@ def test_an_open_service_refuses_a_public_address(tmp_path: Path) -> None:
     )
     assert refused.returncode == EXIT_INVALID
     assert "OPEN" in refused.stderr and "--allow-open" in refused.stderr
+
+
+def test_demo_starts_the_service_submits_over_http_and_stops_it(tmp_path: Path) -> None:
+    """The README's first command: ``cellplace demo`` runs the whole product and cleans up."""
+    out = tmp_path / "out"
+    done = subprocess.run(
+        [sys.executable, "-m", "service.cli", "demo", str(FLAT_TABLE), "--out", str(out),
+         "--data-dir", str(tmp_path / "data"), "--workers", "1"],
+        env=clean_environment(), cwd=REPO, capture_output=True, text=True, timeout=180,
+    )
+    assert done.returncode == EXIT_FEASIBLE, done.stderr[-2000:]
+    result = json.loads((out / "result.json").read_text())
+    assert result["feasible"] is True and result["placement"]["pitch"] == 0.0
+    m = re.search(r"service ready at (http://127\.0\.0\.1:\d+)", done.stderr)
+    assert m, done.stderr[-2000:]
+    assert "submitted job job_" in done.stderr and "succeeded" in done.stderr
+    # The job went through the store (HTTP, a worker), and the service is gone afterwards.
+    assert (tmp_path / "data" / "cellplace.db").is_file()
+    with pytest.raises(httpx.TransportError):
+        httpx.get(m.group(1) + "/healthz", timeout=2.0)
