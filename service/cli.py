@@ -248,7 +248,7 @@ def _serve(args: argparse.Namespace) -> int:
         )
         config = uvicorn.Config(
             app,
-            log_level=os.environ.get("CELLPLACE_LOG_LEVEL", "info").lower(),
+            log_level=settings.log_level,
             timeout_graceful_shutdown=10,
         )
         server = uvicorn.Server(config)

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Literal
 
 from pydantic import Field, SecretStr, field_validator
 from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
@@ -22,6 +22,11 @@ class Settings(BaseSettings):
     """Service configuration (environment variables ``CELLPLACE_<FIELD>``, case-insensitive)."""
 
     model_config = SettingsConfigDict(env_prefix="CELLPLACE_", extra="ignore")
+
+    @field_validator("log_level", mode="before")
+    @classmethod
+    def _lower(cls, value: object) -> object:
+        return value.lower() if isinstance(value, str) else value
 
     data_dir: Path = Field(
         default=Path("cellplace-data"),
@@ -72,6 +77,10 @@ class Settings(BaseSettings):
         le=19,
         description="Niceness added to local worker processes (0-19), so the API on the same "
         "machine answers status polls promptly while every core solves.",
+    )
+    log_level: Literal["critical", "error", "warning", "info", "debug"] = Field(
+        default="info",
+        description="Log level of the API (uvicorn) and the workers.",
     )
     max_body_bytes: int = Field(
         default=32 * 1024 * 1024,

@@ -485,12 +485,12 @@ def main(argv: list[str] | None = None) -> int:
     )
     args = parser.parse_args(argv)
 
+    settings = Settings()
     logging.basicConfig(
-        level=os.environ.get("CELLPLACE_LOG_LEVEL", "INFO").upper(),
+        level=settings.log_level.upper(),
         format="%(asctime)s %(levelname)s %(name)s[%(process)d] %(message)s",
         stream=sys.stderr,
     )
-    settings = Settings()
     if settings.worker_nice and hasattr(os, "nice"):
         # Solving is batch work; the API process beside it serves people and dashboards.
         os.nice(settings.worker_nice)
