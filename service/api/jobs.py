@@ -11,6 +11,7 @@ from schemas.job import EXAMPLE_JOB, Job
 from schemas.result import Result
 from service.api.admission import admit_job
 from service.api.auth import Tenant
+from service.api.bodies import strict_body
 from service.api.context import Context, root_path
 from service.api.media_types import require_json
 from service.api.problems import ProblemError, problem_responses
@@ -26,6 +27,22 @@ MAX_IDEMPOTENCY_KEY = 200
 JobId = Annotated[str, Path(description="The job's id, as returned by createJob.")]
 
 _LOCATION = {"Location": {"description": "URL of the job resource.", "schema": {"type": "string"}}}
+
+#: OpenAPI links from a created job to what can be done with it (clients and stateful testers
+#: follow them).
+_JOB_LINKS = {
+    name: {"operationId": operation_id, "parameters": {"job_id": "$response.body#/id"}}
+    for name, operation_id in (
+        ("GetJob", "getJob"),
+        ("GetJobResult", "getJobResult"),
+        ("CancelJob", "cancelJob"),
+        ("DeleteJob", "deleteJob"),
+    )
+}
+
+
+#: The job as validated strictly (JSON types exactly); the Body parameter documents it.
+_strict_job = strict_body(Job, "job")
 
 
 def _not_found(job_id: str) -> ProblemError:
@@ -52,14 +69,16 @@ def _get(ctx: Context, tenant: str, job_id: str) -> JobRecord:
     status_code=202,
     response_model=JobResource,
     responses={
-        202: {"description": "Accepted and queued.", "headers": _LOCATION},
+        202: {"description": "Accepted and queued.", "headers": _LOCATION, "links": _JOB_LINKS},
         200: {
             "description": "An earlier request with the same Idempotency-Key and the same body "
             "created this job; nothing new was queued.",
             "model": JobResource,
             "headers": _LOCATION,
+            "links": _JOB_LINKS,
         },
         **problem_responses(
+            400,
             401,
             409,
             413,
@@ -80,7 +99,8 @@ def create_job(
     ctx: Context,
     tenant: Tenant,
     _media_type: Annotated[None, Depends(require_json)],
-    job: Annotated[Job, Body(openapi_examples={"bracket seam": {"value": EXAMPLE_JOB}})],
+    job: Annotated[Job, Depends(_strict_job)],
+    _document: Annotated[Job, Body(openapi_examples={"bracket seam": {"value": EXAMPLE_JOB}})],
     idempotency_key: Annotated[
         str | None,
         Header(

@@ -23,6 +23,10 @@ router = APIRouter(prefix="/v1/meshes", tags=["meshes"])
 #: Most triangles an uploaded mesh may have (the same cap as an inline job mesh).
 MAX_TRIANGLES = 200_000
 
+_MESH_LINKS = {
+    "GetMesh": {"operationId": "getMesh", "parameters": {"mesh_id": "$response.body#/id"}}
+}
+
 MeshFormat = Literal["stl", "obj"]
 MeshUnits = Literal["m", "mm", "cm", "in"]
 
@@ -63,6 +67,7 @@ def _field_of(error_field: str) -> str:
     responses={
         201: {
             "description": "Stored; `id` is what jobs give as `part.mesh_id`.",
+            "links": _MESH_LINKS,
             "headers": {
                 "Location": {"description": "URL of the mesh.", "schema": {"type": "string"}}
             },
@@ -70,6 +75,7 @@ def _field_of(error_field: str) -> str:
         200: {
             "description": "The same bytes were uploaded before; the stored mesh.",
             "model": MeshResource,
+            "links": _MESH_LINKS,
         },
         **problem_responses(
             400,

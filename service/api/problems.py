@@ -155,7 +155,8 @@ def _instance(request: Request) -> str:
 # ------------------------------------------------------------------------------ OpenAPI
 
 _DESCRIPTIONS = {
-    400: "Bad request: a parameter or body that cannot be read (the problem names it).",
+    400: "Bad request: a body that cannot be read as its Content-Type says (not UTF-8, a broken "
+    "multipart form) or a parameter the API did not issue (the problem names it).",
     401: "Missing or wrong X-API-Key.",
     404: "No such resource for this API key.",
     409: "Conflict with the current state (the problem says which).",
@@ -239,7 +240,7 @@ def request_field_errors(
             body_errors.append(err)
         else:
             rest = loc[1:] if part is not None else loc
-            out.append({"field": dotted_field(rest), "message": _plain_message(err)})
+            out.append({"field": dotted_field(rest), "message": plain_message(err)})
     if body_errors:
         out.extend(validation_errors(_RelocatedErrors(body_errors)))  # type: ignore[arg-type]
     return out
@@ -252,7 +253,7 @@ def _json_message(err: Mapping[str, Any]) -> str:
     return f"not valid JSON{where}: {ctx.get('error', err.get('msg', 'decode error'))}"
 
 
-def _plain_message(err: Mapping[str, Any]) -> str:
+def plain_message(err: Mapping[str, Any]) -> str:
     kind, msg = err.get("type", ""), str(err.get("msg", "invalid"))
     if kind == "missing":
         return "required, but missing"
@@ -331,7 +332,7 @@ async def _on_pydantic_error(request: Request, exc: Exception) -> Response:
     """A model built inside a handler rejected client data (should be caught earlier)."""
     assert isinstance(exc, ValidationError)
     errors = [
-        {"field": dotted_field(tuple(e["loc"])), "message": _plain_message(e)}
+        {"field": dotted_field(tuple(e["loc"])), "message": plain_message(e)}
         for e in exc.errors(include_url=False)
     ]
     return problem_response(request, invalid_input(errors))
@@ -386,6 +387,7 @@ __all__ = [
     "dotted_field",
     "install_problem_handlers",
     "invalid_input",
+    "plain_message",
     "problem_body",
     "problem_response",
     "problem_responses",

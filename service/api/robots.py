@@ -5,10 +5,11 @@ from __future__ import annotations
 from typing import Annotated, Any
 
 import numpy as np
-from fastapi import APIRouter, Depends, Path, Request, Response
+from fastapi import APIRouter, Body, Depends, Path, Request, Response
 
 from engine.errors import InvalidJob
 from service.api.auth import Tenant
+from service.api.bodies import strict_body
 from service.api.context import Context, root_path
 from service.api.media_types import require_json
 from service.api.problems import ProblemError, invalid_input, problem_responses
@@ -22,6 +23,13 @@ from service.api.resources import (
 from service.store.store import IdempotencyConflict
 
 router = APIRouter(prefix="/v1/robots", tags=["robots"])
+
+_ROBOT_LINKS = {
+    "GetRobot": {"operationId": "getRobot", "parameters": {"robot_id": "$response.body#/id"}}
+}
+
+#: The robot as validated strictly (JSON types exactly); the Body parameter documents it.
+_strict_robot = strict_body(CustomRobotIn, "robot")
 
 
 @router.get(
@@ -120,6 +128,7 @@ def robot_summary(body: CustomRobotIn) -> dict[str, Any]:
     responses={
         201: {
             "description": "Loaded and stored; jobs can name it as `robot.id`.",
+            "links": _ROBOT_LINKS,
             "headers": {
                 "Location": {"description": "URL of the robot.", "schema": {"type": "string"}}
             },
@@ -127,8 +136,10 @@ def robot_summary(body: CustomRobotIn) -> dict[str, Any]:
         200: {
             "description": "The same id with the same document existed; the stored robot.",
             "model": RobotResource,
+            "links": _ROBOT_LINKS,
         },
         **problem_responses(
+            400,
             401,
             409,
             413,
@@ -148,7 +159,8 @@ def create_robot(
     ctx: Context,
     tenant: Tenant,
     _media_type: Annotated[None, Depends(require_json)],
-    body: CustomRobotIn,
+    body: Annotated[CustomRobotIn, Depends(_strict_robot)],
+    _document: Annotated[CustomRobotIn, Body()],
 ) -> RobotResource:
     """Validate the URDF by loading it exactly as a job's robot would be loaded (chain from
     `base_link` to `tip_link`, 6 or 7 revolute joints, collision primitives as capsules), then

@@ -310,3 +310,13 @@ def test_unknown_job_is_a_404_problem(client: TestClient, method: str, suffix: s
     response = client.request(method.upper(), f"/v1/jobs/job_nope{suffix}")
     body = assert_problem(response, 404)
     assert "job 'job_nope' not found" in body["detail"]
+
+
+def test_json_types_are_strict_as_the_schema_says(client: TestClient) -> None:
+    doc = job_doc()
+    doc["tool"]["tip_exempt_radius"] = False  # lax pydantic would read 0.0
+    assert_problem(client.post("/v1/jobs", json=doc), 422, "tool.tip_exempt_radius")
+    assert_problem(client.post("/v1/jobs", json=job_doc(options={"seed": "3"})), 422, "options.seed")
+    doc = job_doc()
+    doc["path"]["frames"][0]["position"] = [0, 0, 0]  # integers are numbers
+    assert client.post("/v1/jobs", json=doc).status_code == 202

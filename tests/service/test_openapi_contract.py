@@ -1,0 +1,241 @@
+"""The committed OpenAPI contract (openapi/openapi.json): it matches the app, and the app keeps it.
+
+* Drift: the app's document equals the committed file (regenerate with
+  ``python -m service.api.openapi_export``).
+* Schemathesis 4 runs against the app (ASGI, a real SQLite store, two API keys) from the
+  *committed* document, one test per operation, with every default check: server errors,
+  status codes, content types, response headers and bodies against their schemas, negative data
+  rejected, schema-valid data accepted, missing headers, unsupported methods, and the auth
+  checks (a request without the key, or with a wrong one, must be refused). The example,
+  coverage and fuzzing phases run; examples per operation are bounded to keep the test short.
+* A stateful flow, each response validated against the contract: create a job, poll it, drive
+  the store's worker side to the end, fetch the result; cancel another; delete.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import hypothesis
+import hypothesis.stateful
+import pytest
+import schemathesis
+from fastapi import FastAPI
+from fastapi.testclient import TestClient
+from pydantic import SecretStr
+
+from engine import solve_job
+from schemas.job import EXAMPLE_JOB, parse_job
+from service.api.app import create_app
+from service.api.openapi_export import OPENAPI_PATH, openapi_document
+from service.settings import Settings
+from service.store import Progress, Store
+
+KEY = "contract-test-key-1"
+OTHER_KEY = "contract-test-key-2"
+COMMITTED: dict[str, Any] = json.loads(OPENAPI_PATH.read_text(encoding="utf-8"))
+
+#: Why schema-valid data may still be refused with 422 on these operations: JSON Schema cannot
+#: say that a quaternion has unit norm, that two consecutive path frames differ, that robot.id
+#: names a robot that exists, that part.mesh_id was uploaded by this key, that a URDF loads or
+#: that an uploaded file parses as STL/OBJ. Those are the checks beyond the schema (422 naming the
+#: field); everything else about positive data acceptance still holds (2xx, 401, 404, 409).
+SEMANTIC_422 = ["2xx", "401", "403", "404", "409", "422"]
+
+#: A cursor is opaque: any string is schema-valid, but only a `next_cursor` this API gave out is
+#: a cursor; any other is a 400 problem naming `cursor` (as the contract documents).
+OPAQUE_CURSOR = ["2xx", "400", "401", "403", "404"]
+
+#: Examples per operation and phase: enough to cover every operation's parameters in about 30 s
+#: on 2 cores. CELLPLACE_CONTRACT_EXAMPLES=500 digs deeper (minutes), for a change to the API.
+MAX_EXAMPLES = int(os.environ.get("CELLPLACE_CONTRACT_EXAMPLES", "60"))
+
+CONFIG = schemathesis.Config.from_dict(
+    {
+        "seed": 20250131,
+        "generation": {"max-examples": MAX_EXAMPLES},
+        "auth": {"openapi": {"ApiKeyAuth": {"api_key": KEY}}},
+        "operations": [
+            *(
+                {
+                    "include-operation-id": operation_id,
+                    "checks": {"positive_data_acceptance": {"expected-statuses": SEMANTIC_422}},
+                }
+                for operation_id in ("createJob", "uploadMesh", "createRobot")
+            ),
+            {
+                "include-operation-id": "listJobs",
+                "checks": {"positive_data_acceptance": {"expected-statuses": OPAQUE_CURSOR}},
+            },
+        ],
+    }
+)
+
+
+def test_committed_openapi_matches_the_app() -> None:
+    current = openapi_document()
+    assert current == COMMITTED, (
+        f"{OPENAPI_PATH} is out of date with the app; run `python -m service.api.openapi_export` "
+        "and commit the result (and check that the change to the contract is intended)"
+    )
+
+
+def test_operation_ids_are_stable() -> None:
+    ids = {op["operationId"] for item in COMMITTED["paths"].values() for op in item.values()}
+    assert ids == {
+        "createJob",
+        "listJobs",
+        "getJob",
+        "getJobResult",
+        "cancelJob",
+        "deleteJob",
+        "uploadMesh",
+        "getMesh",
+        "listRobots",
+        "getRobot",
+        "createRobot",
+        "healthz",
+        "readyz",
+        "metrics",
+    }
+
+
+def test_every_error_response_is_a_problem() -> None:
+    for path, item in COMMITTED["paths"].items():
+        for method, op in item.items():
+            assert op.get("summary") and op.get("description") and op.get("tags"), (method, path)
+            for status, response in op["responses"].items():
+                if status.startswith(("4", "5")):
+                    assert list(response["content"]) == ["application/problem+json"], (
+                        method,
+                        path,
+                        status,
+                    )
+            if path.startswith("/v1/"):
+                assert op["security"] == [{"ApiKeyAuth": []}], (method, path)
+
+
+# ---------------------------------------------------------------------------- schemathesis
+
+
+@pytest.fixture(scope="module")
+def contract_store(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Store]:
+    path = tmp_path_factory.mktemp("contract") / "cellplace.db"
+    store = Store(f"sqlite:///{path}")
+    store.migrate()
+    try:
+        yield store
+    finally:
+        store.close()
+
+
+@pytest.fixture(scope="module")
+def contract_app(contract_store: Store) -> FastAPI:
+    return create_app(Settings(api_keys=[SecretStr(KEY), SecretStr(OTHER_KEY)]), contract_store)
+
+
+@pytest.fixture(scope="module")
+def contract_schema(contract_app: FastAPI) -> Any:
+    """The committed document, sending its requests to the app (and its auth probes too)."""
+    schema = schemathesis.openapi.from_dict(COMMITTED, config=CONFIG)
+    schema.app = contract_app
+    return schema
+
+
+LAZY_SCHEMA = schemathesis.pytest.from_fixture("contract_schema")
+
+
+@LAZY_SCHEMA.parametrize()
+@hypothesis.settings(
+    deadline=None,
+    suppress_health_check=list(hypothesis.HealthCheck),
+    database=None,
+)
+def test_api_conforms_to_the_committed_contract(case: Any) -> None:
+    case.call_and_validate()
+
+
+# ------------------------------------------------------------------------------ stateful
+
+
+@pytest.fixture
+def flow(tmp_path: Path) -> Iterator[tuple[TestClient, Store, Any]]:
+    """A client (with a key), a fresh store of its own and the contract to check answers with."""
+    store = Store(f"sqlite:///{tmp_path / 'cellplace.db'}")
+    store.migrate()
+    app = create_app(Settings(api_keys=[SecretStr(KEY)]), store)
+    schema = schemathesis.openapi.from_dict(COMMITTED, config=CONFIG)
+    try:
+        with TestClient(app, headers={"X-API-Key": KEY}) as client:
+            yield client, store, schema
+    finally:
+        store.close()
+
+
+def test_flow_create_poll_solve_fetch_cancel_delete(flow: tuple[TestClient, Store, Any]) -> None:
+    """The life of two jobs over HTTP, each answer checked against the committed contract; the
+    worker's part is played here with the real store and the real engine."""
+    client, store, schema = flow
+
+    def call(operation_id: str, method: str, url: str, **kwargs: Any) -> Any:
+        response = client.request(method, url, **kwargs)
+        schema.find_operation_by_id(operation_id).validate_response(response)
+        return response
+
+    created = call("createJob", "POST", "/v1/jobs", json=EXAMPLE_JOB)
+    assert created.status_code == 202
+    job = created.json()
+    assert call("getJob", "GET", job["links"]["self"]).json()["status"] == "queued"
+    assert call("getJobResult", "GET", job["links"]["result"]).status_code == 409
+
+    # The worker's side: claim, report progress from the engine's callback, store the result.
+    claim = store.claim_next("flow-worker", lease_s=30.0, max_attempts=3)
+    assert claim is not None and claim.job.id == job["id"]
+    polls: list[dict[str, Any]] = []
+
+    def progress(stage: str, fraction: float, iteration: int, best: float | None) -> None:
+        if iteration % 5 == 0:
+            store.write_progress(claim.token, Progress(stage, fraction, iteration, best))
+            polls.append(call("getJob", "GET", job["links"]["self"]).json())
+
+    result = solve_job(parse_job(claim.job.spec), progress=progress)
+    assert polls and all(p["status"] == "running" for p in polls)
+    assert any(p["progress"]["stage"] for p in polls)
+    assert store.finish(claim.token, result.model_dump(mode="json"), feasible=result.feasible)
+
+    done = call("getJob", "GET", job["links"]["self"]).json()
+    assert done["status"] == "succeeded" and done["feasible"] is True
+    fetched = call("getJobResult", "GET", job["links"]["result"])
+    assert fetched.status_code == 200 and fetched.json() == result.model_dump(mode="json")
+
+    other = call("createJob", "POST", "/v1/jobs", json={**EXAMPLE_JOB, "name": "other"}).json()
+    cancelled = call("cancelJob", "POST", other["links"]["cancel"])
+    assert cancelled.status_code == 202 and cancelled.json()["status"] == "cancelled"
+    assert call("getJobResult", "GET", other["links"]["result"]).json()["job_status"] == "cancelled"
+
+    listed = call("listJobs", "GET", "/v1/jobs").json()
+    assert [j["id"] for j in listed["items"]] == [other["id"], job["id"]]
+    assert call("deleteJob", "DELETE", job["links"]["self"]).status_code == 204
+    assert call("getJob", "GET", job["links"]["self"]).status_code == 404
+
+
+def test_schemathesis_follows_the_links_of_the_contract(contract_schema: Any) -> None:
+    """Schemathesis's own stateful run: sequences of calls along the contract's links (create
+    a job, then get, result, cancel, delete it; upload a mesh or add a robot, then get it), with
+    every default check, including use-after-free (a deleted job must stay 404) and resource
+    availability (a created job must be readable at once)."""
+    machine = contract_schema.as_state_machine()
+    hypothesis.stateful.run_state_machine_as_test(
+        machine,
+        settings=hypothesis.settings(
+            max_examples=MAX_EXAMPLES // 3,
+            stateful_step_count=6,
+            deadline=None,
+            suppress_health_check=list(hypothesis.HealthCheck),
+            database=None,
+        ),
+    )
