@@ -8,8 +8,11 @@
   rejected, schema-valid data accepted, missing headers, unsupported methods, and the auth
   checks (a request without the key, or with a wrong one, must be refused). The example,
   coverage and fuzzing phases run; examples per operation are bounded to keep the test short.
-* A stateful flow, each response validated against the contract: create a job, poll it, drive
-  the store's worker side to the end, fetch the result; cancel another; delete.
+  Where a check's expectation is widened for an operation, the reason is written next to it.
+* Schemathesis's stateful run along the contract's OpenAPI links (create, then read, cancel,
+  delete), with the stateful checks (use after free, resource availability).
+* A flow, each response validated against the contract: create a job, poll it while the real
+  engine solves it on the store's worker side, fetch the result; cancel another; delete.
 """
 
 from __future__ import annotations
@@ -54,26 +57,36 @@ OPAQUE_CURSOR = ["2xx", "400", "401", "403", "404"]
 #: on 2 cores. CELLPLACE_CONTRACT_EXAMPLES=500 digs deeper (minutes), for a change to the API.
 MAX_EXAMPLES = int(os.environ.get("CELLPLACE_CONTRACT_EXAMPLES", "60"))
 
-CONFIG = schemathesis.Config.from_dict(
-    {
-        "seed": 20250131,
-        "generation": {"max-examples": MAX_EXAMPLES},
-        "auth": {"openapi": {"ApiKeyAuth": {"api_key": KEY}}},
-        "operations": [
-            *(
+
+#: Schemathesis sends this key in X-API-Key, and probes each operation without it and with a
+#: wrong one (the `ignored_auth` check). Its `object_level_authorization` check stays on but has
+#: nothing to compare with one identity; tenant isolation (a key never sees another key's jobs,
+#: meshes or robots) is tested request by request in test_api_auth.py.
+KEY_AUTH = {"openapi": {"ApiKeyAuth": {"api_key": KEY}}}
+
+
+def contract_config(auth: dict[str, Any]) -> Any:
+    """Schemathesis's configuration for this API, authenticating as ``auth`` says."""
+    return schemathesis.Config.from_dict(
+        {
+            "seed": 20250131,
+            "generation": {"max-examples": MAX_EXAMPLES},
+            "auth": auth,
+            "operations": [
+                *(
+                    {
+                        "include-operation-id": operation_id,
+                        "checks": {"positive_data_acceptance": {"expected-statuses": SEMANTIC_422}},
+                    }
+                    for operation_id in ("createJob", "uploadMesh", "createRobot")
+                ),
                 {
-                    "include-operation-id": operation_id,
-                    "checks": {"positive_data_acceptance": {"expected-statuses": SEMANTIC_422}},
-                }
-                for operation_id in ("createJob", "uploadMesh", "createRobot")
-            ),
-            {
-                "include-operation-id": "listJobs",
-                "checks": {"positive_data_acceptance": {"expected-statuses": OPAQUE_CURSOR}},
-            },
-        ],
-    }
-)
+                    "include-operation-id": "listJobs",
+                    "checks": {"positive_data_acceptance": {"expected-statuses": OPAQUE_CURSOR}},
+                },
+            ],
+        }
+    )
 
 
 def test_committed_openapi_matches_the_app() -> None:
@@ -141,7 +154,8 @@ def contract_app(contract_store: Store) -> FastAPI:
 @pytest.fixture(scope="module")
 def contract_schema(contract_app: FastAPI) -> Any:
     """The committed document, sending its requests to the app (and its auth probes too)."""
-    schema = schemathesis.openapi.from_dict(COMMITTED, config=CONFIG)
+    config = contract_config(KEY_AUTH)
+    schema = schemathesis.openapi.from_dict(COMMITTED, config=config)
     schema.app = contract_app
     return schema
 
@@ -168,7 +182,7 @@ def flow(tmp_path: Path) -> Iterator[tuple[TestClient, Store, Any]]:
     store = Store(f"sqlite:///{tmp_path / 'cellplace.db'}")
     store.migrate()
     app = create_app(Settings(api_keys=[SecretStr(KEY)]), store)
-    schema = schemathesis.openapi.from_dict(COMMITTED, config=CONFIG)
+    schema = schemathesis.openapi.from_dict(COMMITTED, config=contract_config(KEY_AUTH))
     try:
         with TestClient(app, headers={"X-API-Key": KEY}) as client:
             yield client, store, schema
