@@ -25,7 +25,7 @@ from typing import Any
 
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
-from pydantic import BaseModel, ValidationError
+from pydantic import BaseModel
 from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.responses import Response
 
@@ -328,16 +328,6 @@ async def _on_validation_error(request: Request, exc: Exception) -> Response:
     return problem_response(request, invalid_input(errors, what=what))
 
 
-async def _on_pydantic_error(request: Request, exc: Exception) -> Response:
-    """A model built inside a handler rejected client data (should be caught earlier)."""
-    assert isinstance(exc, ValidationError)
-    errors = [
-        {"field": dotted_field(tuple(e["loc"])), "message": plain_message(e)}
-        for e in exc.errors(include_url=False)
-    ]
-    return problem_response(request, invalid_input(errors))
-
-
 async def _on_store_unavailable(request: Request, exc: Exception) -> Response:
     log.warning("store unavailable: %s", exc)
     return problem_response(
@@ -373,7 +363,6 @@ def install_problem_handlers(app: FastAPI) -> None:
     app.add_exception_handler(ProblemError, _on_problem)
     app.add_exception_handler(StarletteHTTPException, _on_http_error)
     app.add_exception_handler(RequestValidationError, _on_validation_error)
-    app.add_exception_handler(ValidationError, _on_pydantic_error)
     app.add_exception_handler(OperationalError, _on_store_unavailable)
     app.add_exception_handler(PoolTimeout, _on_store_unavailable)
     app.add_exception_handler(Exception, _on_bug)

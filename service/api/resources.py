@@ -10,7 +10,7 @@ from __future__ import annotations
 from datetime import UTC, datetime
 from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from schemas.common import FiniteFloat
 from service.store.records import JobRecord, JobStatus, MeshRecord, RobotRecord
@@ -227,10 +227,14 @@ def job_resource(record: JobRecord, base: str = "") -> JobResource:
 
 
 def _problem(error: dict[str, Any] | None) -> ProblemDetails | None:
+    """A stored job error as problem details; one that does not fit (it should) is still shown,
+    as the detail of a generic one, rather than failing the request."""
     if error is None:
         return None
-    body = {"title": "Job failed", "status": 500, **error}
-    return ProblemDetails.model_validate(body)
+    try:
+        return ProblemDetails.model_validate({"title": "Job failed", "status": 500, **error})
+    except ValidationError:
+        return ProblemDetails(title="Job failed", status=500, detail=str(error)[:2000])
 
 
 class JobPage(BaseModel):
