@@ -100,8 +100,12 @@ def upload_mesh(
         UploadFile, File(description="The mesh file: binary or ASCII STL, or Wavefront OBJ.")
     ],
     units: Annotated[
-        MeshUnits, Form(description="Length unit of the file's coordinates (default metres).")
-    ] = "m",
+        MeshUnits,
+        Form(
+            description="Length unit of the file's coordinates (default 'mm', the usual CAD "
+            "export, as for a mesh inlined in a job)."
+        ),
+    ] = "mm",
     format: Annotated[
         MeshFormat | None,
         Form(description="File format; default: from the file name, else from the content."),

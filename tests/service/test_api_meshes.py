@@ -89,10 +89,11 @@ def test_same_bytes_give_the_same_mesh_with_200(client: TestClient) -> None:
     assert again.json() == first.json()
 
 
-def test_default_units_are_metres_and_ascii_stl_and_obj_parse(client: TestClient) -> None:
+def test_default_units_are_millimetres_and_ascii_stl_and_obj_parse(client: TestClient) -> None:
+    # The same default as a mesh inlined in a job: CAD exports are in millimetres.
     stl = upload(client, ascii_stl(), filename="box.STL").json()
-    assert stl["format"] == "stl" and stl["units"] == "m" and stl["triangles"] == 12
-    assert np.allclose(stl["bbox"]["max"], [0.5, 1.0, 1.5])
+    assert stl["format"] == "stl" and stl["units"] == "mm" and stl["triangles"] == 12
+    assert np.allclose(stl["bbox"]["max"], [0.0005, 0.001, 0.0015])
     obj = upload(client, obj_text(), filename="box.obj", units="cm").json()
     assert obj["format"] == "obj" and np.allclose(obj["bbox"]["max"], [0.01, 0.01, 0.01])
 
