@@ -126,6 +126,13 @@ def quadrature_samples(frames: Array, per_segment: int) -> PathSamples:
     return PathSamples(segment, r, path_poses(frames, drives, segment, r), np.array(w_list))
 
 
+def fine_sample_count(frames: Array, step_m: float, step_rad: float) -> int:
+    """How many samples :func:`fine_samples` would make (cheap: no poses are computed)."""
+    steps = [max(1, int(np.ceil(max(d.length / step_m, d.angle / step_rad) - 1e-9)))
+             for d in drive_transforms(frames)]
+    return sum(steps) + 1
+
+
 def fine_samples(frames: Array, step_m: float, step_rad: float) -> PathSamples:
     """Samples every ``step_m`` of travel and every ``step_rad`` of tool rotation, ends included.
 

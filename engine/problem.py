@@ -12,7 +12,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from engine.path import PathSamples, quadrature_samples
+from engine.path import PathSamples, fine_sample_count, quadrature_samples
 from engine.placement import VARIABLES, PlacementVariables
 from engine.robots.model import RobotModel
 from engine.transforms import Array, inverse, placement_matrix
@@ -23,6 +23,10 @@ if TYPE_CHECKING:
     from schemas.job import Job
 
 MeshResolver = Callable[[str], "TriangleMesh"]
+
+#: Most samples of the certificate's fine re-check: a 20 m seam at the default 2 mm takes 10 000;
+#: a step of a micrometre would take millions and exhaust a worker's memory.
+MAX_CERTIFY_SAMPLES = 100_000
 
 
 @dataclass(frozen=True)
@@ -255,12 +259,23 @@ def build_problem(job: Job, mesh_resolver: MeshResolver | None = None) -> Proble
                 f"branch {bad[0]} does not exist; robot '{robot.id}' has branches 0..{n_branches - 1}: "
                 + ", ".join(f"{i} = {n}" for i, n in enumerate(robot.ik.branches)),
             )
+    certify_step_rad = float(np.deg2rad(opts.certify_step_deg))
+    n_fine = fine_sample_count(frames, opts.certify_step_m, certify_step_rad)
+    if n_fine > MAX_CERTIFY_SAMPLES:
+        by_length = fine_sample_count(frames, opts.certify_step_m, np.inf)
+        field = "options.certify_step_m" if by_length >= n_fine / 2 else "options.certify_step_deg"
+        raise InvalidJob(
+            field,
+            f"certifying this path every {opts.certify_step_m:g} m and "
+            f"{opts.certify_step_deg:g} deg takes {n_fine} samples; at most "
+            f"{MAX_CERTIFY_SAMPLES} are allowed: use a larger step",
+        )
     settings = SolverSettings(
         seed=opts.seed,
         time_limit_s=opts.time_limit_s,
         branches=tuple(opts.branches) if opts.branches is not None else None,
         certify_step_m=opts.certify_step_m,
-        certify_step_rad=float(np.deg2rad(opts.certify_step_deg)),
+        certify_step_rad=certify_step_rad,
         subdivide=opts.subdivide,
         max_subpaths=opts.max_subpaths,
     )

@@ -5,6 +5,7 @@ from __future__ import annotations
 import copy
 import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -13,6 +14,8 @@ from pydantic import ValidationError
 from engine.errors import InvalidJob
 from schemas import Job, Pose, parse_job, validation_errors
 from schemas.job import EXAMPLE_JOB
+
+EXAMPLES = Path(__file__).resolve().parents[2] / "examples"
 
 
 def job(**changes: object) -> dict:
@@ -262,3 +265,20 @@ def test_not_an_object() -> None:
     assert field_of("{not json") == ""
     with pytest.raises(InvalidJob):
         parse_job(42)  # type: ignore[arg-type]
+
+
+def test_a_certificate_step_too_fine_for_the_path_names_its_field() -> None:
+    from engine.problem import MAX_CERTIFY_SAMPLES, build_problem
+
+    job = json.loads((EXAMPLES / "paper_box_seam.json").read_text())
+    job["options"] = {"certify_step_m": 1e-7}
+    with pytest.raises(InvalidJob) as err:
+        build_problem(parse_job(job))
+    assert err.value.field == "options.certify_step_m"
+    assert str(MAX_CERTIFY_SAMPLES) in str(err.value)
+    # A path whose tool turns: the angular step decides.
+    job = json.loads((EXAMPLES.parent / "bench" / "jobs" / "ur10_circle.json").read_text())
+    job["options"] = {"certify_step_deg": 1e-4}
+    with pytest.raises(InvalidJob) as err:
+        build_problem(parse_job(job))
+    assert err.value.field == "options.certify_step_deg"
