@@ -126,11 +126,17 @@ def quadrature_samples(frames: Array, per_segment: int) -> PathSamples:
     return PathSamples(segment, r, path_poses(frames, drives, segment, r), np.array(w_list))
 
 
-def fine_sample_count(frames: Array, step_m: float, step_rad: float) -> int:
-    """How many samples :func:`fine_samples` would make (cheap: no poses are computed)."""
-    steps = [max(1, int(np.ceil(max(d.length / step_m, d.angle / step_rad) - 1e-9)))
-             for d in drive_transforms(frames)]
-    return sum(steps) + 1
+def fine_sample_count(frames: Array, step_m: float, step_rad: float) -> float:
+    """How many samples :func:`fine_samples` would make (cheap: no poses are computed).
+
+    A float, ``inf`` when a step is so small (or zero) that the count does not fit a number.
+    """
+    with np.errstate(divide="ignore", over="ignore", invalid="ignore"):
+        total = 1.0
+        for d in drive_transforms(frames):
+            per = max(np.divide(d.length, step_m), np.divide(d.angle, step_rad))
+            total += max(1.0, float(np.ceil(per - 1e-9))) if np.isfinite(per) else np.inf
+    return total
 
 
 def fine_samples(frames: Array, step_m: float, step_rad: float) -> PathSamples:

@@ -267,7 +267,7 @@ def build_problem(job: Job, mesh_resolver: MeshResolver | None = None) -> Proble
         raise InvalidJob(
             field,
             f"certifying this path every {opts.certify_step_m:g} m and "
-            f"{opts.certify_step_deg:g} deg takes {n_fine} samples; at most "
+            f"{opts.certify_step_deg:g} deg takes {n_fine:.3g} samples; at most "
             f"{MAX_CERTIFY_SAMPLES} are allowed: use a larger step",
         )
     settings = SolverSettings(

@@ -581,16 +581,22 @@ class SolveOptions(StrictModel):
     )
     certify_step_m: float = Field(
         default=0.002,
-        gt=0.0,
+        ge=1e-5,
         le=0.1,
-        description="Largest TCP travel between certification samples, metres.",
+        description=(
+            "Largest TCP travel between certification samples, metres (1e-5 to 0.1; the whole "
+            "certificate takes at most 100 000 samples)."
+        ),
         examples=[0.002],
     )
     certify_step_deg: float = Field(
         default=1.0,
-        gt=0.0,
+        ge=1e-3,
         le=30.0,
-        description="Largest TCP rotation between certification samples, degrees.",
+        description=(
+            "Largest TCP rotation between certification samples, degrees (0.001 to 30; the "
+            "whole certificate takes at most 100 000 samples)."
+        ),
         examples=[1.0],
     )
     subdivide: bool = Field(

@@ -271,14 +271,25 @@ def test_a_certificate_step_too_fine_for_the_path_names_its_field() -> None:
     from engine.problem import MAX_CERTIFY_SAMPLES, build_problem
 
     job = json.loads((EXAMPLES / "paper_box_seam.json").read_text())
-    job["options"] = {"certify_step_m": 1e-7}
+    for frame in job["path"]["frames"]:  # the seam, three times as long: 1.5 m
+        frame["position"] = [3.0 * c for c in frame["position"]]
+    job["options"] = {"certify_step_m": 1e-5}
     with pytest.raises(InvalidJob) as err:
         build_problem(parse_job(job))
     assert err.value.field == "options.certify_step_m"
     assert str(MAX_CERTIFY_SAMPLES) in str(err.value)
     # A path whose tool turns: the angular step decides.
     job = json.loads((EXAMPLES.parent / "bench" / "jobs" / "ur10_circle.json").read_text())
-    job["options"] = {"certify_step_deg": 1e-4}
+    job["options"] = {"certify_step_deg": 1e-3}
     with pytest.raises(InvalidJob) as err:
         build_problem(parse_job(job))
     assert err.value.field == "options.certify_step_deg"
+
+
+@pytest.mark.parametrize("option", ["certify_step_m", "certify_step_deg"])
+def test_a_certificate_step_below_its_minimum_is_refused(option: str) -> None:
+    job = copy.deepcopy(EXAMPLE_JOB)
+    job["options"] = {option: 5e-324}
+    with pytest.raises(InvalidJob) as err:
+        parse_job(job)
+    assert err.value.field == f"options.{option}"
