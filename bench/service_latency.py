@@ -5,15 +5,18 @@ worker processes, by default 2 = both cores of this machine), then:
 
 1. **throughput**: submits the bench suite (``bench/jobs/*.json``) ``--rounds`` times over HTTP
    and waits until every job has ended; jobs per minute = jobs / wall time.
-2. **idle latency**: ``--pollers`` concurrent clients poll ``GET /v1/jobs/{id}`` with no job
-   running (the service's own floor on this machine).
+2. **idle latency**: after ``--warmup-seconds`` of uncounted polling (the server's thread pool
+   and store connections fill up, as in a service that has been running), ``--pollers``
+   concurrent clients poll ``GET /v1/jobs/{id}`` with no job running (the service's own floor
+   on this machine).
 3. **busy latency**: the suite is submitted again and the same pollers poll while the workers
    solve (both cores busy); sampling stops when the last job ends. Jobs per minute are also
    reported for this run (the pollers share the machine with the solvers).
 
 Each poller is an asyncio task on one ``httpx.AsyncClient`` connection pool: request, wait
 ``--think`` seconds, repeat, over the submitted job ids in turn; poller k starts k/pollers of a
-period late, as independent dashboards would. Latency is client-side (send to
+period late, as independent dashboards would; its first request (opening the connection) is
+not counted. Latency is client-side (send to
 last byte), so it includes the client's own scheduling on the same 2 cores. Target (issue 3):
 p99 under 50 ms for ``GET /v1/jobs/{id}`` with 50 pollers while both cores solve.
 
@@ -27,6 +30,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import datetime as dt
+import gc
 import os
 import socket
 import statistics
@@ -135,6 +139,7 @@ async def poll(url: str, ids: list[str], pollers: int, think: float,
             i = k
             # Dashboards are not synchronised: poller k starts k / pollers of a period late.
             await asyncio.sleep(think * k / pollers)
+            first = True
             while not stop.is_set():
                 job = ids[i % len(ids)]
                 i += pollers
@@ -144,10 +149,13 @@ async def poll(url: str, ids: list[str], pollers: int, think: float,
                     ok = resp.status_code == 200
                 except httpx.HTTPError:
                     ok = False
-                if ok:
-                    samples.append(time.perf_counter() - t)
-                else:
+                if not ok:
                     errors += 1
+                elif not first:
+                    samples.append(time.perf_counter() - t)
+                # A dashboard keeps its connection: the first request (TCP connect, a new
+                # server thread) is not a poll's latency.
+                first = False
                 await asyncio.sleep(think)
 
         t0 = time.perf_counter()
@@ -185,8 +193,14 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--think", type=float, default=0.5,
                     help="seconds a poller waits between requests (a dashboard polling twice a second)")
     ap.add_argument("--idle-seconds", type=float, default=10.0)
+    ap.add_argument("--warmup-seconds", type=float, default=3.0,
+                    help="polling before the idle phase, not counted (pools fill up)")
     ap.add_argument("--no-write", action="store_true")
     args = ap.parse_args(argv)
+    # The client is the instrument: bench.common imports the engine (~100 000 objects), and a
+    # full collection of that heap in the client (about 50 ms) would read as server latency.
+    gc.collect()
+    gc.freeze()
 
     with tempfile.TemporaryDirectory(prefix="cellplace-bench-") as tmp:
         port = free_port()
@@ -203,6 +217,8 @@ def main(argv: list[str] | None = None) -> None:
                 jpm = 60.0 * len(ids) / wall
                 print(f"throughput: {len(ids)} jobs ({ok} succeeded) in {wall:.1f} s = "
                       f"{jpm:.1f} jobs/min", flush=True)
+                # A running service has its thread pool and store connections open already.
+                asyncio.run(poll(url, ids, args.pollers, args.think, args.warmup_seconds))
                 idle = asyncio.run(poll(url, ids, args.pollers, args.think, args.idle_seconds))
                 print(f"idle: p50 {idle.pct(50) * 1e3:.1f} ms, p99 {idle.pct(99) * 1e3:.1f} ms, "
                       f"{idle.rate:.0f} req/s", flush=True)

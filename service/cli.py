@@ -167,6 +167,24 @@ def _url_of(sock: Any) -> str:
     return f"http://[{host}]:{port}" if sock.family == socket.AF_INET6 else f"http://{host}:{port}"
 
 
+def _settle_heap() -> None:
+    """Load what the API's first job admission needs, then freeze the heap for the GC.
+
+    The engine's imports (numpy, scipy, pinocchio, coal, the catalog) leave ~100 000 objects
+    that every full collection would scan again: measured 48 ms per gen-2 collection, which
+    showed as the p99 of status polls. Frozen objects are never scanned; new garbage still is.
+    Admitting one example job here also keeps the first client's POST from paying the imports.
+    """
+    import gc
+
+    from engine.problem import build_problem
+    from schemas.job import EXAMPLE_JOB, parse_job
+
+    build_problem(parse_job(EXAMPLE_JOB))
+    gc.collect()
+    gc.freeze()
+
+
 def _serve(args: argparse.Namespace) -> int:
     import signal
 
@@ -252,6 +270,7 @@ def _serve(args: argparse.Namespace) -> int:
             timeout_graceful_shutdown=10,
         )
         server = uvicorn.Server(config)
+        _settle_heap()
         print(
             f"cellplace: serving on {_url_of(sock)} with {settings.workers} worker process(es); "
             f"store {make_url(url).render_as_string(hide_password=True)}",

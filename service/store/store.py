@@ -86,6 +86,10 @@ _CURSOR_MAX = 200
 _CROCKFORD = "0123456789ABCDEFGHJKMNPQRSTVWXYZ"
 
 
+#: Pooled SQLite connections (a connection is a file handle and a page cache; cheap to keep).
+SQLITE_POOL_SIZE = 40
+
+
 class IdempotencyConflict(Exception):
     """The idempotency key was used before with another body."""
 
@@ -267,6 +271,10 @@ class Store:
                 kwargs["poolclass"] = StaticPool  # one connection, or each sees its own database
             else:
                 Path(database).expanduser().parent.mkdir(parents=True, exist_ok=True)
+                # The API serves requests from a thread pool (40 threads); connections past
+                # the pool are opened, set up (WAL, timeouts) and closed per request, which
+                # showed as 50-150 ms tails with 50 pollers. Keep enough of them open.
+                kwargs.update(pool_size=SQLITE_POOL_SIZE, max_overflow=SQLITE_POOL_SIZE)
             kwargs["connect_args"] = connect_args
         elif backend == "postgresql":
             kwargs.update(pool_pre_ping=True, pool_size=5, max_overflow=15)
