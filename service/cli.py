@@ -59,16 +59,23 @@ class _StderrProgress:
         )
 
 
+def _read_job_file(path: Path) -> bytes | None:
+    """The job file's bytes, or None after saying on stderr why it cannot be read."""
+    try:
+        return path.read_bytes()
+    except OSError as exc:
+        print(f"error: cannot read job file {path}: {exc.strerror}", file=sys.stderr)
+        return None
+
+
 def _solve(args: argparse.Namespace) -> int:
     from engine import solve_job
     from engine.errors import InvalidJob
     from schemas.job import parse_job
 
     path = Path(args.job)
-    try:
-        raw = path.read_bytes()
-    except OSError as exc:
-        print(f"error: cannot read job file {path}: {exc.strerror}", file=sys.stderr)
+    raw = _read_job_file(path)
+    if raw is None:
         return EXIT_INVALID
     try:
         job = parse_job(raw)
@@ -321,10 +328,8 @@ def _submit(args: argparse.Namespace) -> int:
     import httpx
 
     path = Path(args.job)
-    try:
-        raw = path.read_bytes()
-    except OSError as exc:
-        print(f"error: cannot read job file {path}: {exc.strerror}", file=sys.stderr)
+    raw = _read_job_file(path)
+    if raw is None:
         return EXIT_INVALID
     try:
         json.loads(raw)
