@@ -55,7 +55,8 @@ PROGRESS_INTERVAL_S = 0.25
 #: started together do not hit the database in lockstep.
 POLL_JITTER = 0.25
 #: How long a stopping worker (SIGTERM) may go on with its current job before it drops it
-#: (default; the supervisor passes its own). A dropped job is claimed again once its lease runs out.
+#: (default; the supervisor passes its own). A job it drops goes back to the queue at once
+#: (``Store.release``), its attempt not counted.
 DEFAULT_DRAIN_S = 10.0
 #: Longest exception message kept in a solver-error problem.
 MAX_DETAIL_CHARS = 2000
