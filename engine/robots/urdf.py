@@ -167,6 +167,9 @@ def load_urdf_robot(
     if root.tag != "robot":
         raise InvalidJob(FIELD, f"root element is <{root.tag}>, a URDF needs <robot>")
     links = {el.get("name", ""): el for el in root.findall("link")}
+    if not links:
+        raise InvalidJob(FIELD, "the URDF defines no <link> elements; a robot needs its links "
+                         "and the joints between them")
     for which, name in (("base_link", base_link), ("tip_link", tip_link)):
         if name not in links:
             raise InvalidJob(FIELD, f"{which} '{name}' not found; links are {', '.join(sorted(links))}")

@@ -106,3 +106,5 @@ def test_errors_name_the_problem() -> None:
         load_urdf_robot('<!DOCTYPE r [<!ENTITY a "b">]><robot name="x"/>')
     with pytest.raises(InvalidJob, match="no chain"):
         load_urdf_robot(ur5_urdf(), base_link="link_2", tip_link="link_1")
+    with pytest.raises(InvalidJob, match="defines no <link> elements"):
+        load_urdf_robot('<robot name="my_arm">...</robot>')
