@@ -187,7 +187,9 @@ def mesh_resolver(store: Store, tenant: str) -> Callable[[str], Any]:
 
 def prepare_job(store: Store, settings: Settings, claim: Claim) -> Job:
     """Parse the stored spec and apply what the service adds: custom robots, the time cap."""
-    job = parse_job(claim.job.spec)
+    spec = claim.job.spec
+    assert spec is not None, "a claim carries its job document"
+    job = parse_job(spec)
     job = resolve_robot(store, claim.job.tenant, job)
     return cap_time_limit(job, settings.job_time_limit_s)
 

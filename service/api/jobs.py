@@ -55,7 +55,7 @@ def _not_found(job_id: str) -> ProblemError:
 
 
 def _get(ctx: Context, tenant: str, job_id: str) -> JobRecord:
-    record = ctx.store.get_job(tenant, job_id)
+    record = ctx.store.get_job(tenant, job_id, with_spec=False)
     if record is None:
         raise _not_found(job_id)
     ctx.metrics.watch(record)

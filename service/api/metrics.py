@@ -133,7 +133,7 @@ class ServiceMetrics:
             keys = list(self._watched)
         for tenant, job_id in keys:
             try:
-                job = self.store.get_job(tenant, job_id)
+                job = self.store.get_job(tenant, job_id, with_spec=False)
             except (SQLAlchemyError, OSError):
                 return  # the store is down; cellplace_store_up says so, try at the next scrape
             if job is None:

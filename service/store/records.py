@@ -39,14 +39,16 @@ class Progress:
 
 @dataclass(frozen=True)
 class JobRecord:
-    """One job. ``spec`` is the job document as accepted (a ``schemas.Job`` dumped to JSON)."""
+    """One job. ``spec`` is the job document as accepted (a ``schemas.Job`` dumped to JSON);
+    it is None in records read for status only (``Store.get_job(..., with_spec=False)``,
+    ``list_jobs``): a spec may carry a mesh of megabytes that a status poll does not need."""
 
     id: str
     tenant: str
     status: JobStatus
     name: str | None
     robot_id: str
-    spec: dict[str, Any]
+    spec: dict[str, Any] | None
     spec_sha256: str
     idempotency_key: str | None
     created_at: datetime

@@ -166,19 +166,23 @@ def _decode_cursor(cursor: str) -> tuple[datetime, str]:
     return created_at, job_id
 
 
+#: Every column of a job but its document: what status reads and listings select.
+_STATUS_COLUMNS = [column for column in jobs.c if column.name != "spec"]
+
+
 def _finite_or_none(value: float | None) -> float | None:
     return value if value is not None and math.isfinite(value) else None
 
 
 def _job_record(row: Mapping[Any, Any]) -> JobRecord:
-    spec = row["spec"]
+    spec = row.get("spec")
     return JobRecord(
         id=row["id"],
         tenant=row["tenant"],
         status=JobStatus(row["status"]),
         name=row["name"],
         robot_id=row["robot_id"],
-        spec=json.loads(spec) if isinstance(spec, str) else spec,
+        spec=json.loads(spec) if isinstance(spec, str) else spec,  # None: not selected
         spec_sha256=row["spec_sha256"],
         idempotency_key=row["idempotency_key"],
         created_at=row["created_at"],
@@ -410,14 +414,16 @@ class Store:
             raise IdempotencyConflict(idempotency_key, existing.id)
         return existing, False
 
-    def _first_job(self, where: ColumnElement[bool]) -> JobRecord | None:
+    def _first_job(self, where: ColumnElement[bool], with_spec: bool = True) -> JobRecord | None:
+        columns = jobs.c if with_spec else _STATUS_COLUMNS
         with self._transaction(writes=False) as connection:
-            row = connection.execute(select(jobs).where(where)).mappings().first()
+            row = connection.execute(select(*columns).where(where)).mappings().first()
         return None if row is None else _job_record(row)
 
-    def get_job(self, tenant: str, job_id: str) -> JobRecord | None:
-        """The job, or None when this tenant has no job of that id."""
-        return self._first_job((jobs.c.tenant == tenant) & (jobs.c.id == job_id))
+    def get_job(self, tenant: str, job_id: str, *, with_spec: bool = True) -> JobRecord | None:
+        """The job, or None when this tenant has no job of that id; ``with_spec=False`` leaves
+        the job document out (``spec`` None): what a status poll reads."""
+        return self._first_job((jobs.c.tenant == tenant) & (jobs.c.id == job_id), with_spec)
 
     def list_jobs(
         self,
@@ -428,13 +434,14 @@ class Store:
         cursor: str | None = None,
     ) -> Page:
         """Newest first (created_at, then id); ``cursor`` is an opaque string from a Page.
+        The records leave the job documents out (``spec`` None; :meth:`get_job` has them).
 
         Raises:
             ValueError: a cursor that does not parse (the API answers 400 naming ``cursor``).
         """
         if limit < 1:
             raise ValueError(f"limit: at least 1; got {limit}")
-        query = select(jobs).where(jobs.c.tenant == tenant)
+        query = select(*_STATUS_COLUMNS).where(jobs.c.tenant == tenant)
         if status is not None:
             query = query.where(jobs.c.status == JobStatus(status).value)
         if cursor is not None:

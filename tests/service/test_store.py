@@ -642,3 +642,16 @@ def test_release_gives_a_running_job_back_without_counting_the_attempt(store: St
     again = store.claim_next("w2", 30.0, 3)
     assert again is not None and again.job.id == job.id and again.job.attempts == 1
     assert again.token != claim.token
+
+
+def test_status_reads_and_listings_leave_the_job_document_out(store: Store) -> None:
+    spec = {"part": {"mesh": {"data_base64": "QUJD" * 1000}}}
+    job, _ = store.create_job("t1", spec, name="big", robot_id="ur5e")
+    assert store.get_job("t1", job.id).spec == spec  # type: ignore[union-attr]
+    light = store.get_job("t1", job.id, with_spec=False)
+    assert light is not None and light.spec is None
+    assert light.status is JobStatus.QUEUED and light.spec_sha256 == job.spec_sha256
+    (listed,) = store.list_jobs("t1").items
+    assert listed.id == job.id and listed.spec is None
+    claim = store.claim_next("w", 30.0, 3)
+    assert claim is not None and claim.job.spec == spec  # the worker gets the document
