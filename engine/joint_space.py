@@ -24,6 +24,8 @@ def fill_gaps(q: Array, valid: Array) -> Array:
     keeps unwrapping and collision queries finite; the caller masks those samples' terms.
     """
     q = np.array(q, dtype=float)
+    if valid.all():  # the usual case near an optimum: nothing to fill
+        return q
     S = q.shape[-2]
     idx = np.where(valid, np.arange(S), -1)
     idx = np.maximum.accumulate(idx, axis=-1)

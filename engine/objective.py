@@ -96,15 +96,20 @@ class Evaluation:
 
 
 def joint_trajectory(
-    problem: Problem, X: Array, branch: int, samples: PathSamples | None = None
+    problem: Problem,
+    X: Array,
+    branch: int,
+    samples: PathSamples | None = None,
+    part_poses: Array | None = None,
 ) -> tuple[Array, Array, Array]:
     """Joint values on ``branch`` along the path for placements ``X (B, 6)`` (eq. 8).
 
     Returns ``q (B, S, n)`` unwrapped and fitted to the limits (see :mod:`engine.joint_space`),
-    ``reachable (B, S)`` and the reach ``residual (B, S)`` in metres.
+    ``reachable (B, S)`` and the reach ``residual (B, S)`` in metres. ``part_poses`` may pass
+    ``problem.part_poses(X)`` when the caller has it.
     """
     robot = problem.robot
-    T = problem.flange_targets(X, samples)
+    T = problem.flange_targets(X, samples, part_poses)
     B, S = T.shape[:2]
     q, residual = robot.ik.solve(T.reshape(B * S, 4, 4), branch)
     q = q.reshape(B, S, robot.n_joints)
@@ -160,7 +165,8 @@ def evaluate(
     robot = problem.robot
     settings = problem.settings
     X = np.atleast_2d(np.asarray(X, dtype=float))
-    q, reachable, residual = joint_trajectory(problem, X, branch, s)
+    P = problem.part_poses(X)
+    q, reachable, residual = joint_trajectory(problem, X, branch, s, P)
     B, S = reachable.shape
     w = s.weights[None, :]
 
@@ -182,7 +188,7 @@ def evaluate(
     if problem.scene is not None:
         sd = problem.safe_distance + settings.clearance_margin
         cutoff = None if exact_below is None else (sd + 0.02 if exact_below < 0 else exact_below)
-        part_poses = np.broadcast_to(problem.part_poses(X)[:, None], (B, S, 4, 4))
+        part_poses = np.broadcast_to(P[:, None], (B, S, 4, 4))
         if stencil and B > 1:
             d0 = _distances(problem, frames[:1], part_poses[:1], cutoff)
             near = np.flatnonzero(np.min(d0[0], axis=-1) < sd + STENCIL_GUARD_M)

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, replace
+from functools import cached_property
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -86,18 +87,25 @@ class Problem:
     first_frame: int = 0
     initial: Array | None = None
 
-    @property
+    @cached_property
     def tcp_inverse(self) -> Array:
+        """[tool]^-1, computed once per problem."""
         return inverse(self.tcp)
 
     def part_poses(self, X: Array) -> Array:
         """[part(Omega)] of eq. 2 for placements ``(B, 6)``: ``(B, 4, 4)``."""
         return placement_matrix(X)
 
-    def flange_targets(self, X: Array, samples: PathSamples | None = None) -> Array:
-        """[robot(k, r)] = [part][point(k)][D(r)][tool]^-1 (eq. 4, 7) for ``X (B, 6)``: ``(B, S, 4, 4)``."""
+    def flange_targets(
+        self, X: Array, samples: PathSamples | None = None, part_poses: Array | None = None
+    ) -> Array:
+        """[robot(k, r)] = [part][point(k)][D(r)][tool]^-1 (eq. 4, 7) for ``X (B, 6)``: ``(B, S, 4, 4)``.
+
+        ``part_poses`` may pass ``part_poses(X)`` when the caller has it already.
+        """
         s = self.samples if samples is None else samples
-        return self.part_poses(X)[:, None] @ s.poses[None] @ self.tcp_inverse
+        P = self.part_poses(X) if part_poses is None else part_poses
+        return P[:, None] @ (s.poses @ self.tcp_inverse)[None]
 
     def coarse(self, max_segments: int) -> Problem:
         """The same problem sampled on at most ``max_segments`` chords of the path.

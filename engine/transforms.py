@@ -42,8 +42,25 @@ def rot_z(angle: ArrayLike) -> Array:
 
 
 def rpy_to_matrix(roll: ArrayLike, pitch: ArrayLike, yaw: ArrayLike) -> Array:
-    """``R = Rz(yaw) Ry(pitch) Rx(roll)`` (eq. 2 in today's names); shape ``(..., 3, 3)``."""
-    return rot_z(yaw) @ rot_y(pitch) @ rot_x(roll)
+    """``R = Rz(yaw) Ry(pitch) Rx(roll)`` (eq. 2 in today's names); shape ``(..., 3, 3)``.
+
+    Written out element by element (the product of the three rotations, multiplied through):
+    the optimiser builds this for every candidate placement, and two stacked 3x3 products
+    cost several times more in numpy's per-call overhead.
+    """
+    r, p, y = np.broadcast_arrays(*(np.asarray(a, dtype=float) for a in (roll, pitch, yaw)))
+    cr, sr, cp, sp, cy, sy = np.cos(r), np.sin(r), np.cos(p), np.sin(p), np.cos(y), np.sin(y)
+    R = np.empty(r.shape + (3, 3))
+    R[..., 0, 0] = cy * cp
+    R[..., 0, 1] = cy * sp * sr - sy * cr
+    R[..., 0, 2] = cy * sp * cr + sy * sr
+    R[..., 1, 0] = sy * cp
+    R[..., 1, 1] = sy * sp * sr + cy * cr
+    R[..., 1, 2] = sy * sp * cr - cy * sr
+    R[..., 2, 0] = -sp
+    R[..., 2, 1] = cp * sr
+    R[..., 2, 2] = cp * cr
+    return R
 
 
 def matrix_to_rpy(R: ArrayLike) -> Array:

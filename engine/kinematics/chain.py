@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from engine.transforms import Array, axis_angle_to_matrix
+from engine.transforms import Array, skew
 
 
 @dataclass(frozen=True)
@@ -39,21 +39,41 @@ class SerialChain:
         return int(self.origins.shape[0])
 
     def frames(self, q: Array) -> Array:
-        """Frames of every link, ``(..., n + 2, 4, 4)``: base, link 1..n, tool0 (all in base)."""
+        """Frames of every link, ``(..., n + 2, 4, 4)``: base, link 1..n, tool0 (all in base).
+
+        With Rodrigues' formula Rot(a, q) = I + sin q [a]x + (1 - cos q) [a]x^2, the joint's
+        placement times its rotation is ``origin @ Rot = A + sin q B + (1 - cos q) C`` with
+        constant 4x4 matrices A, B, C per joint (:meth:`_rodrigues_terms`), so each joint
+        costs one product with the frame before it.
+        """
         q = np.asarray(q, dtype=float)
         n = self.n_joints
         lead = q.shape[:-1]
+        A, B, C = self._rodrigues_terms()
         out = np.empty(lead + (n + 2, 4, 4))
         out[..., 0, :, :] = np.eye(4)
-        joint = np.zeros(lead + (4, 4))
-        joint[..., 3, 3] = 1.0
-        current = np.broadcast_to(np.eye(4), lead + (4, 4))
-        for i in range(n):
-            joint[..., :3, :3] = axis_angle_to_matrix(self.axes[i], q[..., i])
-            current = current @ self.origins[i] @ joint
+        s, c = np.sin(q)[..., None, None], 1.0 - np.cos(q)[..., None, None]
+        current = A[0] + s[..., 0, :, :] * B[0] + c[..., 0, :, :] * C[0]
+        out[..., 1, :, :] = current
+        for i in range(1, n):
+            current = current @ (A[i] + s[..., i, :, :] * B[i] + c[..., i, :, :] * C[i])
             out[..., i + 1, :, :] = current
         out[..., n + 1, :, :] = current @ self.flange
         return out
+
+    def _rodrigues_terms(self) -> tuple[Array, Array, Array]:
+        """``(n, 4, 4)`` each: origin, origin @ [a]x and origin @ [a]x^2 (rotation block only)."""
+        cached = self.__dict__.get("_terms")
+        if cached is None:
+            n = self.n_joints
+            K = np.zeros((n, 4, 4))
+            K[:, :3, :3] = skew(self.axes)
+            A = np.asarray(self.origins, dtype=float).copy()
+            B = A @ K
+            C = A @ K @ K
+            cached = (A, B, C)
+            object.__setattr__(self, "_terms", cached)
+        return cached
 
     def forward(self, q: Array) -> Array:
         """Pose of ``tool0`` in the base frame, ``(..., 4, 4)``."""
@@ -68,12 +88,15 @@ class SerialChain:
         """
         F = self.frames(q) if frames is None else frames
         n = self.n_joints
-        R = F[..., 1 : n + 1, :3, :3]
-        z = np.einsum("...ij,...j->...i", R, np.broadcast_to(self.axes, R.shape[:-1]))
-        o = F[..., 1 : n + 1, :3, 3]
-        pe = F[..., n + 1, None, :3, 3]
-        lin = np.cross(z, pe - o)
-        return np.swapaxes(np.concatenate([lin, z], axis=-1), -1, -2)
+        z = np.matmul(F[..., 1 : n + 1, :3, :3], self.axes[:, :, None])[..., 0]  # (..., n, 3)
+        d = F[..., n + 1, None, :3, 3] - F[..., 1 : n + 1, :3, 3]  # p_e - o_i
+        J = np.empty(F.shape[:-3] + (6, n))
+        # z x d written out: np.cross on stacks of 3-vectors costs several times more.
+        J[..., 0, :] = z[..., 1] * d[..., 2] - z[..., 2] * d[..., 1]
+        J[..., 1, :] = z[..., 2] * d[..., 0] - z[..., 0] * d[..., 2]
+        J[..., 2, :] = z[..., 0] * d[..., 1] - z[..., 1] * d[..., 0]
+        J[..., 3:, :] = np.swapaxes(z, -1, -2)
+        return J
 
 
 def manipulability_measure(J: Array) -> Array:

@@ -276,27 +276,29 @@ class OPWSolver(AnalyticBranches):
         s1, c1 = np.sin(t1), np.cos(t1)
         t23 = t2 + t3
         s23, c23 = np.sin(t23), np.cos(t23)
-        # Rows of R_0c^T: x_c = (c1 c23, s1 c23, -s23), y_c = (-s1, c1, 0), z_c = (c1 s23, s1 s23, c23).
-        xc = np.stack([c1 * c23, s1 * c23, -s23], axis=-1)
-        yc = np.stack([-s1, c1, np.zeros_like(s1)], axis=-1)
-        zc = np.stack([c1 * s23, s1 * s23, c23], axis=-1)
-        Rz_ = R[:, :, 2]
-        Rx_ = R[:, :, 0]
-        Ry_ = R[:, :, 1]
-        m02 = np.einsum("ni,ni->n", xc, Rz_)
-        m12 = np.einsum("ni,ni->n", yc, Rz_)
-        m22 = np.einsum("ni,ni->n", zc, Rz_)
-        m20 = np.einsum("ni,ni->n", zc, Rx_)
-        m21 = np.einsum("ni,ni->n", zc, Ry_)
+        # Rows of R_0c^T: x_c = (c1 c23, s1 c23, -s23), y_c = (-s1, c1, 0), z_c = (c1 s23, s1 s23, c23);
+        # the dot products with the columns of R are written out (no stacks of 3-vectors).
+        c1c23, s1c23, c1s23, s1s23 = c1 * c23, s1 * c23, c1 * s23, s1 * s23
+
+        def dot_x(col: Array) -> Array:
+            return c1c23 * col[:, 0] + s1c23 * col[:, 1] - s23 * col[:, 2]
+
+        def dot_y(col: Array) -> Array:
+            return c1 * col[:, 1] - s1 * col[:, 0]
+
+        def dot_z(col: Array) -> Array:
+            return c1s23 * col[:, 0] + s1s23 * col[:, 1] + c23 * col[:, 2]
+
+        Rx_, Ry_, Rz_ = R[:, :, 0], R[:, :, 1], R[:, :, 2]
+        m02, m12, m22 = dot_x(Rz_), dot_y(Rz_), dot_z(Rz_)
+        m20, m21 = dot_z(Rx_), dot_z(Ry_)
         t5 = np.arctan2(np.hypot(m02, m12), m22)
         t4 = np.arctan2(m12, m02)
         t6 = np.arctan2(m21, -m20)
         # At the wrist singularity only t4 + t6 (t5 = 0) or t6 - t4 (t5 = pi) is defined: t4 = 0.
         singular = np.hypot(m02, m12) < 1e-12
         if np.any(singular):
-            m00 = np.einsum("ni,ni->n", xc, Rx_)
-            m10 = np.einsum("ni,ni->n", yc, Rx_)
-            m11 = np.einsum("ni,ni->n", yc, Ry_)
+            m00, m10, m11 = dot_x(Rx_), dot_y(Rx_), dot_y(Ry_)
             t6_sing = np.where(m22 > 0, np.arctan2(m10, m00), np.arctan2(m10, m11))
             t4 = np.where(singular, 0.0, t4)
             t6 = np.where(singular, t6_sing, t6)
