@@ -37,6 +37,7 @@ from service.api.app import create_app
 from service.api.openapi_export import OPENAPI_PATH, openapi_document
 from service.settings import Settings
 from service.store import Progress, Store
+from service.store.tables import metadata
 
 KEY = "contract-test-key-1"
 OTHER_KEY = "contract-test-key-2"
@@ -237,14 +238,26 @@ def test_flow_create_poll_solve_fetch_cancel_delete(flow: tuple[TestClient, Stor
     assert call("getJob", "GET", job["links"]["self"]).status_code == 404
 
 
-def test_schemathesis_follows_the_links_of_the_contract(contract_schema: Any) -> None:
+def test_schemathesis_follows_the_links_of_the_contract(
+    contract_schema: Any, contract_store: Store
+) -> None:
     """Schemathesis's own stateful run: sequences of calls along the contract's links (create
     a job, then get, result, cancel, delete it; upload a mesh or add a robot, then get it), with
     every default check, including use-after-free (a deleted job must stay 404) and resource
-    availability (a created job must be readable at once)."""
-    machine = contract_schema.as_state_machine()
+    availability (a created job must be readable at once).
+
+    Each run starts from an empty store: answers depend on what earlier runs left (an
+    Idempotency-Key seen before answers 200, not 202), and hypothesis needs a replayed run to
+    see the same answers (otherwise: FlakyStrategyDefinition at larger example counts)."""
+
+    class FromEmptyStore(contract_schema.as_state_machine()):  # type: ignore[misc]
+        def setup(self) -> None:
+            with contract_store._engine.begin() as connection:
+                for table in reversed(metadata.sorted_tables):  # children first
+                    connection.execute(table.delete())
+
     hypothesis.stateful.run_state_machine_as_test(
-        machine,
+        FromEmptyStore,
         settings=hypothesis.settings(
             max_examples=MAX_EXAMPLES // 3,
             stateful_step_count=6,
