@@ -192,6 +192,31 @@ def _settle_heap() -> None:
     gc.freeze()
 
 
+def _open_store(settings: Any) -> Any:
+    """The migrated store of ``settings``, or None after saying on stderr why it cannot open."""
+    from sqlalchemy.engine import make_url
+    from sqlalchemy.exc import SQLAlchemyError
+
+    from service.store.store import Store
+
+    url = settings.store_url()
+    try:
+        shown = make_url(url).render_as_string(hide_password=True)
+    except SQLAlchemyError:
+        print(f"error: CELLPLACE_DATABASE_URL is not a database URL: {url!r}", file=sys.stderr)
+        return None
+    try:
+        if settings.database_url is None:
+            settings.data_dir.mkdir(parents=True, exist_ok=True)
+        store = Store(url)
+        store.migrate()
+    except (ValueError, OSError, SQLAlchemyError) as exc:
+        reason = str(getattr(exc, "orig", None) or exc).strip().splitlines()[0]
+        print(f"error: cannot open the store {shown}: {reason}", file=sys.stderr)
+        return None
+    return store
+
+
 def _serve(args: argparse.Namespace) -> int:
     import signal
 
@@ -200,7 +225,6 @@ def _serve(args: argparse.Namespace) -> int:
     from sqlalchemy.engine import make_url
 
     from service.settings import Settings
-    from service.store.store import Store
     from service.supervisor import Supervisor
 
     flags = {
@@ -236,9 +260,13 @@ def _serve(args: argparse.Namespace) -> int:
             )
             return EXIT_INVALID
 
+    store = _open_store(settings)
+    if store is None:
+        return EXIT_FAILURE
     try:
         sock = _bind(settings.host, settings.port)
     except OSError as exc:
+        store.close()
         print(
             f"error: cannot listen on {settings.host}:{settings.port}: {exc.strerror or exc}",
             file=sys.stderr,
@@ -257,13 +285,9 @@ def _serve(args: argparse.Namespace) -> int:
             server.should_exit = True
 
     previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
-    if settings.database_url is None:
-        settings.data_dir.mkdir(parents=True, exist_ok=True)
     url = settings.store_url()
-    store = Store(url)
     supervisor: Supervisor | None = None
     try:
-        store.migrate()
         from service.api.app import create_app
 
         supervisor = Supervisor(settings, settings.workers, store=store)

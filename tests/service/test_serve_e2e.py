@@ -306,3 +306,23 @@ def test_demo_starts_the_service_submits_over_http_and_stops_it(tmp_path: Path) 
     assert (tmp_path / "data" / "cellplace.db").is_file()
     with pytest.raises(httpx.TransportError):
         httpx.get(m.group(1) + "/healthz", timeout=2.0)
+
+
+@pytest.mark.parametrize(
+    ("url", "says"),
+    [
+        ("postgresql+psycopg://root@127.0.0.1:1/nowhere", "cannot open the store"),
+        ("mysql://someone@somewhere/db", "runs on sqlite"),
+        ("::not a url", "not a database URL"),
+    ],
+)
+def test_a_store_that_cannot_open_is_one_line_not_a_traceback(
+    tmp_path: Path, url: str, says: str
+) -> None:
+    done = subprocess.run(
+        [sys.executable, "-m", "service.cli", "serve", "--port", "0", "--workers", "0"],
+        env=clean_environment(CELLPLACE_DATABASE_URL=url), cwd=REPO, capture_output=True,
+        text=True, timeout=60,
+    )
+    assert done.returncode == 1
+    assert says in done.stderr and "Traceback" not in done.stderr
