@@ -5,8 +5,10 @@ For each job the candidates are
 1. ``engine.solve`` with several seeds;
 2. SUMT (``engine.sumt.run_branch``) on every IK branch from each of several initial locations
    (``engine.sumt.initial_placements``), with a generous deadline;
-3. differential evolution on the engine's branch (large budget, vectorised), and on the branch of
-   the best multi-start result, each polished with L-BFGS-B (batched central differences);
+3. differential evolution on the engine's branch (large budget, vectorised), on the branch of
+   the best multi-start result, and over every branch at once (the branch an integer variable,
+   as bench/run.py's baseline searches), each polished with L-BFGS-B (batched central
+   differences);
 
 then the best few are polished once more (Nelder-Mead on F, then L-BFGS-B), and the lowest f_m
 (eq. 10) among candidates that pass the engine's certificate is stored as ``{job: {objective, placement, branch, method, date, ...}}``.
@@ -107,6 +109,26 @@ def de_candidate(problem: Problem, branch: int, beta: float, budget_s: float,
     return problem.variables.expand(obj.best_z)
 
 
+def de_all_branches(problem: Problem, beta: float, budget_s: float,
+                    seed: int) -> tuple[np.ndarray, int] | None:
+    """Best point and branch of a time-boxed DE over the free variables and the IK branch."""
+    branches = tuple(problem.settings.branches or range(len(problem.robot.ik.branches)))
+    obj = TimedObjective(problem, branches, beta, budget_s=budget_s)
+    bounds = np.vstack([search_bounds(problem), [[0.0, len(branches) - 1.0]]])
+    integrality = np.zeros(len(bounds), dtype=bool)
+    integrality[-1] = True
+    obj.start()
+    try:
+        differential_evolution(lambda x: obj(np.asarray(x).T), bounds, integrality=integrality,
+                               vectorized=True, updating="deferred", seed=seed, popsize=30,
+                               maxiter=100000, tol=1e-10, polish=False)
+    except BudgetExhausted:
+        pass
+    if obj.best_z is None:
+        return None
+    return problem.variables.expand(obj.best_z), obj.best_branch
+
+
 def score(problem: Problem, X: np.ndarray, branch: int) -> tuple[float, float]:
     """(f_m, penalty) of one placement."""
     ev = evaluate(problem, X[None], branch)
@@ -141,6 +163,11 @@ def best_for_job(name: str, de_budget: float = 40.0, seeds: int = 3, starts: int
         X = de_candidate(problem, b, beta, de_budget / len(de_branches), seed=0)
         if X is not None:
             cands.append((fd_lbfgsb(problem, X, b, beta), b, beta, f"DE + L-BFGS-B branch {b}"))
+    found = de_all_branches(problem, beta_ref, de_budget / 2, seed=0)
+    if found is not None:
+        X, b = found
+        cands.append((fd_lbfgsb(problem, X, b, beta_ref), b, beta_ref,
+                      f"DE over all branches + L-BFGS-B (branch {b})"))
     ranked = sorted(cands, key=lambda c: _key(problem, c))
     polished: list[Candidate] = []
     for X, b, beta, method in ranked[:6]:
