@@ -22,7 +22,7 @@ SCREEN_SEGMENTS = 8
 SCREEN_CALLS = 2 * SCREEN_ITERATIONS
 REFINE_BRANCHES = 2
 #: Starts screened per branch (the best initial locations of :func:`initial_placements`).
-SCREEN_STARTS = 1
+SCREEN_STARTS = 2
 #: Share of the progress bar for the solve on the whole path; subdivided pieces share the rest.
 WHOLE_PATH_SHARE = 0.8
 

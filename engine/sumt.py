@@ -34,7 +34,7 @@ ProgressCallback = Callable[[str, float, int, float | None], None]
 
 FD_STEP = 1e-6
 #: Joint-space samples drawn per branch for its initial locations (besides the paper's rule).
-INITIAL_SAMPLES = 384
+INITIAL_SAMPLES = 192
 #: Candidates re-ranked with collision checking, of those ranked without it.
 INITIAL_SHORTLIST = 16
 BETA_GROWTH = 10.0
@@ -121,8 +121,9 @@ def initial_placements(
     joint limits are cheap), then the best ``INITIAL_SHORTLIST`` again with it.
 
     A placement problem has several local optima per branch region; the sample size is what
-    makes the start land in the best one's basin across seeds (measured on the six bench jobs,
-    seeds 0-9: 48 samples left gaps up to 16 % to the best known, 384 samples at most 1 %).
+    makes the start land in the best one's basin across seeds (measured on the bench jobs,
+    5 seeds each: 48 samples and one start per branch left gaps up to 16 % to the best known,
+    192 samples and two starts 0.4 %).
     """
     robot = problem.robot
     rng = np.random.default_rng(problem.settings.seed + 7919 * branch)
