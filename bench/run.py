@@ -83,6 +83,7 @@ class JobFigures:
     beta: float
     feasible: bool
     best_known: float | None
+    seed_f_m: list[float]
     de_budget_s: float
     de_time_to_match_s: float | None
     de_time_to_loose_s: float | None
@@ -97,6 +98,13 @@ class JobFigures:
     rs_evaluations: int
     us_per_sample: float
     us_per_sample_nocoll: float
+
+    @property
+    def worst_seed_gap_pct(self) -> float | None:
+        """Largest gap to the best-known f_m over the seeds run (inf: a seed was infeasible)."""
+        if self.best_known is None or not self.seed_f_m:
+            return None
+        return 100.0 * (max(self.seed_f_m) - self.best_known) / self.best_known
 
     @property
     def gap_pct(self) -> float | None:
@@ -208,7 +216,17 @@ def evaluation_cost(problem: Problem, X: np.ndarray, branch: int, repeats: int =
     return statistics.median(times) / (COST_BATCH * len(problem.samples)) * 1e6
 
 
-def bench_job(name: str, repeats: int, de_factor: float, de_cap: float, best: dict) -> JobFigures:
+def seed_objectives(problem: Problem, seeds: int) -> list[float]:
+    """f_m of the engine's answer for seeds 0 .. seeds-1 (inf where it is not feasible)."""
+    out = []
+    for seed in range(seeds):
+        sol = solve(replace(problem, settings=replace(problem.settings, seed=seed)))
+        out.append(sol.best.objective if sol.feasible else float("inf"))
+    return out
+
+
+def bench_job(name: str, repeats: int, de_factor: float, de_cap: float, best: dict,
+              seeds: int = 5) -> JobFigures:
     """All figures of one job."""
     job = load_job(name)
     problem = build_problem(job)
@@ -226,12 +244,13 @@ def bench_job(name: str, repeats: int, de_factor: float, de_cap: float, best: di
     us = evaluation_cost(problem, o.X, o.branch)
     us_nc = evaluation_cost(replace(problem, scene=None), o.X, o.branch)
     bk = best.get(name, {}).get("objective")
+    seed_f_m = seed_objectives(problem, seeds)
     return JobFigures(
         name=name, robot=job.robot.id or "urdf", frames=len(problem.frames),
         samples=len(problem.samples), collision=problem.scene is not None,
         constraints=describe_constraints(problem), engine_s=engine_s, engine_times=times,
         engine_f_m=o.objective, engine_F=F_engine, branch=o.branch, beta=o.beta,
-        feasible=sol.feasible, best_known=bk, de_budget_s=budget,
+        feasible=sol.feasible, best_known=bk, seed_f_m=seed_f_m, de_budget_s=budget,
         de_time_to_match_s=de.time_to.get(tight), de_time_to_loose_s=de.time_to.get(loose),
         de_branch=de.best_branch, de_F=de.best_F, de_f_m=de.best_f_m,
         de_penalty=de.best_penalty, de_evaluations=de.evaluations,
@@ -249,7 +268,7 @@ def fmt(x: float | None, spec: str = ".4g", missing: str = "-") -> str:
 
 
 HEADER = ("job", "robot", "frames", "coll", "constraints", "engine s", "engine f_m",
-          "best-known f_m", "gap %", "DE t-match s", "DE/engine", "DE/engine at 1 %",
+          "best-known f_m", "gap %", "worst gap % (seeds)", "DE t-match s", "DE/engine", "DE/engine at 1 %",
           "DE final F",
           "RS F @engine t", "RS F @DE t", "us/sample", "us/sample no coll", "feasible")
 
@@ -267,6 +286,8 @@ def row(f: JobFigures) -> list[str]:
     de_final = fmt(f.de_F) + ("" if f.de_penalty == 0 else " (pen)")
     return [f.name, f.robot, str(f.frames), "on" if f.collision else "off", f.constraints,
             f"{f.engine_s:.2f}", fmt(f.engine_f_m), fmt(f.best_known), fmt(f.gap_pct, "+.2f"),
+            "a seed infeasible" if f.worst_seed_gap_pct == float("inf")
+            else fmt(f.worst_seed_gap_pct, "+.2f"),
             de_t, ratio, loose, de_final, fmt(f.rs_F_engine_budget), fmt(f.rs_F_de_budget),
             f"{f.us_per_sample:.1f}", f"{f.us_per_sample_nocoll:.1f}",
             "yes" if f.feasible else "NO"]
@@ -319,7 +340,9 @@ Columns:
 - **engine s**: median wall time of `engine.solve(problem)` (all branches, certificate
   included; problem building excluded); **engine f_m**: f_m of eq. 10 at the chosen placement.
 - **best-known f_m**: from `bench/best_known.json` (long multi-start run, `bench/best_known.py`);
-  **gap %** = (engine - best-known) / best-known. Target: within 1 %.
+  **gap %** = (engine - best-known) / best-known. Target: within 1 %. **worst gap % (seeds)**:
+  the largest gap over the engine's answers for seeds 0 to {args.seeds - 1} (the same job
+  with another seed must not land in a worse optimum).
 - **DE t-match s**: seconds scipy `differential_evolution` (vectorised, `updating='deferred'`,
   seed 0, default popsize 15 x variables, no polish) needs to first find a placement that meets
   every constraint on the samples with f_m <= 1.001 x the engine's f_m ("the same objective", to
@@ -371,6 +394,8 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--de-factor", type=float, default=30.0,
                     help="DE / random-search budget as a multiple of the engine's time")
     ap.add_argument("--de-cap", type=float, default=60.0, help="cap on that budget, seconds")
+    ap.add_argument("--seeds", type=int, default=5,
+                    help="engine seeds whose worst gap to the best-known is reported")
     ap.add_argument("--no-write", action="store_true", help="do not write bench/RESULTS.md")
     args = ap.parse_args(argv)
     if args.quick:
@@ -384,7 +409,8 @@ def main(argv: list[str] | None = None) -> None:
     figs = []
     for name in names:
         print(f"{name}:", flush=True)
-        figs.append(bench_job(name, args.repeats, args.de_factor, args.de_cap, best))
+        figs.append(bench_job(name, args.repeats, args.de_factor, args.de_cap, best,
+                              args.seeds))
         print("  " + " | ".join(f"{h}: {c}" for h, c in zip(HEADER[5:], row(figs[-1])[5:])),
               flush=True)
     total = time.perf_counter() - t0
