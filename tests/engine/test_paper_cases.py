@@ -134,8 +134,15 @@ def test_extended_part_moves_away_and_keeps_the_safe_distance(results: dict[str,
 
 
 def raw_centre(job: Job) -> list[float]:
-    assert job.part.box is not None
-    return list(job.part.box.pose.position)
+    """The centre of the part's bounding box, in part coordinates (metres)."""
+    if job.part.box is not None:
+        return list(job.part.box.pose.position)
+    from engine.mesh import decode_base64, load_mesh
+
+    assert job.part.mesh is not None
+    m = job.part.mesh
+    lo, hi = load_mesh(decode_base64(m.data_base64, "part.mesh"), m.format, m.units).bounds
+    return [float(v) for v in (lo + hi) / 2.0]
 
 
 def test_unreachable_path_is_an_honest_infeasible_result(results: dict[str, Result]) -> None:
