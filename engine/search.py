@@ -21,8 +21,6 @@ SCREEN_SEGMENTS = 8
 #: Objective calls per screening run: about two per iteration, the line searches included.
 SCREEN_CALLS = 2 * SCREEN_ITERATIONS
 REFINE_BRANCHES = 2
-#: Starts screened per branch (the best initial locations of :func:`initial_placements`).
-SCREEN_STARTS = 1
 #: Share of the progress bar for the solve on the whole path; subdivided pieces share the rest.
 WHOLE_PATH_SHARE = 0.8
 
@@ -137,16 +135,15 @@ def solve_single(
         # Screening gets at most a quarter of the time left, shared by the branches left.
         share = 0.25 * (deadline - time.monotonic()) / (len(branches) - i)
         if problem.initial is not None:
-            starts = problem.initial[None]
+            start = problem.initial
         else:
-            starts = initial_placements(screening, b, count=SCREEN_STARTS)
+            start = initial_placements(screening, b, count=1)[0]
         name = f"{label}screening branch {b} ({robot.ik.branches[b]})"
         report.phase(PhaseProgress.SCREEN_SHARE * i / len(branches),
                      PhaseProgress.SCREEN_SHARE / len(branches), objective=False)
-        runs = [run_branch(screening, b, start, time.monotonic() + share / len(starts), report,
-                           name, max_stages=1, inner_iterations=SCREEN_ITERATIONS,
-                           max_calls=SCREEN_CALLS) for start in starts]
-        screened.append(min(runs, key=_screen_rank))
+        screened.append(run_branch(screening, b, start, time.monotonic() + share, report, name,
+                                   max_stages=1, inner_iterations=SCREEN_ITERATIONS,
+                                   max_calls=SCREEN_CALLS))
     chosen_for_refine = sorted(screened, key=_screen_rank)[:REFINE_BRANCHES]
     by_branch = {}
     for o in screened:
@@ -173,8 +170,8 @@ def solve_single(
 
     certified: dict[int, Certificate] = {}
     chosen = None
+    done = PhaseProgress.SCREEN_SHARE + PhaseProgress.REFINE_SHARE
     for k, o in enumerate(sorted(outcomes, key=_rank)[:CERTIFY_CANDIDATES]):
-        done = PhaseProgress.SCREEN_SHARE + PhaseProgress.REFINE_SHARE
         report.phase(done + (1.0 - done) * k / CERTIFY_CANDIDATES, 0.0)
         report(f"{label}certifying branch {o.branch}", 0.0, 0, o.objective)
         cert = certify(problem, o.X, o.branch)

@@ -150,7 +150,8 @@ def initial_placements(
 
 
 def _ranked(problem: Problem, X: Array, branch: int, measure: Array) -> Array:
-    """Indices of placements ``X`` by the penalised objective of the whole path, best first."""
+    """Indices of placements ``X`` by the penalised objective on ``problem``'s samples, best
+    first (``measure``, |det J| of each candidate's pose, breaks ties)."""
     ev = evaluate(problem, X, branch)
     f_m0 = max(float(np.median(ev.f_m)), 1e-12)
     score = ev.f_m + 1e3 * f_m0 * ev.penalty / max(len(problem.frames) - 1, 1)

@@ -28,6 +28,8 @@ from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
     from schemas.result import Result
+    from service.settings import Settings
+    from service.store.store import Store
 
 EXIT_FEASIBLE = 0
 EXIT_FAILURE = 1
@@ -192,7 +194,7 @@ def _settle_heap() -> None:
     gc.freeze()
 
 
-def _open_store(settings: Any) -> Any:
+def _open_store(settings: Settings) -> Store | None:
     """The migrated store of ``settings``, or None after saying on stderr why it cannot open."""
     from sqlalchemy.engine import make_url
     from sqlalchemy.exc import SQLAlchemyError
