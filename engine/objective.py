@@ -29,7 +29,7 @@ Choices where the paper is loose (written down, as DESIGN.md asks):
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 import numpy as np
 
@@ -94,26 +94,55 @@ class Evaluation:
         """F of eq. 24 at penalty weight ``beta``, ``(B,)``."""
         return self.f_m + beta * self.penalty
 
+    def take(self, rows: Array | list[int]) -> Evaluation:
+        """The evaluation of placements ``rows`` of the batch (in that order)."""
+        idx = np.asarray(rows, dtype=np.int64)
+        return Evaluation(**{f.name: None if getattr(self, f.name) is None
+                             else getattr(self, f.name)[idx] for f in fields(self)})
+
+
+Branches = int | Array
+"""One IK branch for every placement of a batch, or one per placement ``(B,)``."""
+
+
+def solve_branches(problem: Problem, T: Array, branch: Branches) -> tuple[Array, Array]:
+    """IK of flange poses ``T (B, S, 4, 4)`` on ``branch``: ``q (B, S, n)``, ``residual (B, S)``.
+
+    With one branch per placement the rows of each branch go to the solver together, in their
+    order (a numerical solver warm-starts along them).
+    """
+    robot = problem.robot
+    B, S = T.shape[:2]
+    flat = T.reshape(B * S, 4, 4)
+    if np.ndim(branch) == 0:
+        q, residual = robot.ik.solve(flat, int(branch))
+        return q.reshape(B, S, robot.n_joints), np.asarray(residual, dtype=float).reshape(B, S)
+    per_row = np.repeat(np.asarray(branch, dtype=np.int64).reshape(B), S)
+    q = np.empty((B * S, robot.n_joints))
+    residual = np.empty(B * S)
+    for b in np.unique(per_row).tolist():
+        rows = np.flatnonzero(per_row == b)
+        q[rows], residual[rows] = robot.ik.solve(flat[rows], b)
+    return q.reshape(B, S, robot.n_joints), residual.reshape(B, S)
+
 
 def joint_trajectory(
     problem: Problem,
     X: Array,
-    branch: int,
+    branch: Branches,
     samples: PathSamples | None = None,
     part_poses: Array | None = None,
 ) -> tuple[Array, Array, Array]:
     """Joint values on ``branch`` along the path for placements ``X (B, 6)`` (eq. 8).
 
+    ``branch`` is one IK branch for all placements or one per placement ``(B,)``.
     Returns ``q (B, S, n)`` unwrapped and fitted to the limits (see :mod:`engine.joint_space`),
     ``reachable (B, S)`` and the reach ``residual (B, S)`` in metres. ``part_poses`` may pass
     ``problem.part_poses(X)`` when the caller has it.
     """
     robot = problem.robot
     T = problem.flange_targets(X, samples, part_poses)
-    B, S = T.shape[:2]
-    q, residual = robot.ik.solve(T.reshape(B * S, 4, 4), branch)
-    q = q.reshape(B, S, robot.n_joints)
-    residual = np.asarray(residual, dtype=float).reshape(B, S)
+    q, residual = solve_branches(problem, T, branch)
     reachable = np.all(np.isfinite(q), axis=-1)
     residual = np.where(reachable, 0.0, np.maximum(residual, 0.0))
     q = fit_turns(fill_gaps(q, reachable), robot.lower, robot.upper)
@@ -141,25 +170,28 @@ def _distances(problem: Problem, frames: Array, part_poses: Array, cutoff: float
 def evaluate(
     problem: Problem,
     X: Array,
-    branch: int,
+    branch: Branches,
     samples: PathSamples | None = None,
     exact_below: float | None = -1.0,
-    stencil: bool = False,
+    stencil: int | bool = False,
 ) -> Evaluation:
-    """All terms of the objective for placements ``X (B, 6)`` on one IK branch.
+    """All terms of the objective for placements ``X (B, 6)``, each held on one IK branch.
 
     Args:
         problem: the placement problem.
         X: full placement vectors (x, y, z, roll, pitch, yaw).
-        branch: IK branch index held along the whole path.
+        branch: IK branch index held along the whole path: one for every row, or one per row
+            ``(B,)`` (the branches' searches then share one batch).
         samples: where to evaluate (default: the problem's quadrature samples).
         exact_below: distances the collision scene computes exactly (below it, lower bounds
             above); -1 means "SD plus a margin", enough for the penalty; None = all exact.
-        stencil: ``X`` is a finite-difference stencil: row 0 a base point, the other rows
-            within ~1e-6 of it. Their collision terms are then computed only at the samples
-            where row 0 is within ``STENCIL_GUARD_M`` of the safe distance (elsewhere the
-            penalty is zero in every row); the objective terms are unchanged, but those rows'
-            ``clearance`` is row 0's at the samples skipped.
+        stencil: ``X`` is made of finite-difference stencils of ``stencil`` consecutive rows
+            (True: one stencil of all B rows): in each, the first row is a base point and the
+            others lie within ~1e-6 of it. Their collision terms are then computed only at the
+            samples where their base row is within ``STENCIL_GUARD_M`` of the safe distance
+            (elsewhere the penalty is zero in every row of the stencil); the objective terms
+            are unchanged, but those rows' ``clearance`` is the base row's at the samples
+            skipped.
     """
     s = problem.samples if samples is None else samples
     robot = problem.robot
@@ -189,12 +221,20 @@ def evaluate(
         sd = problem.safe_distance + settings.clearance_margin
         cutoff = None if exact_below is None else (sd + 0.02 if exact_below < 0 else exact_below)
         part_poses = np.broadcast_to(P[:, None], (B, S, 4, 4))
-        if stencil and B > 1:
-            d0 = _distances(problem, frames[:1], part_poses[:1], cutoff)
-            near = np.flatnonzero(np.min(d0[0], axis=-1) < sd + STENCIL_GUARD_M)
-            d = np.repeat(d0, B, axis=0)
-            if near.size:
-                d[1:, near] = _distances(problem, frames[1:, near], part_poses[1:, near], cutoff)
+        size = B if stencil is True else int(stencil)
+        if size > 1 and B > 1:
+            if B % size:
+                raise ValueError(f"stencil: {B} rows are not a whole number of {size}-row stencils")
+            base = np.arange(0, B, size)
+            d_base = _distances(problem, frames[base], part_poses[base], cutoff)
+            d = np.repeat(d_base, size, axis=0)
+            near = np.repeat(np.min(d_base, axis=-1) < sd + STENCIL_GUARD_M, size, axis=0)
+            near[base] = False
+            rows, cols = np.nonzero(near)
+            if rows.size:
+                d[rows, cols] = _distances(
+                    problem, frames[rows, cols][:, None], part_poses[rows, cols][:, None], cutoff
+                )[:, 0]
         else:
             d = _distances(problem, frames, part_poses, cutoff)
         deficit = np.maximum(sd - d, 0.0)

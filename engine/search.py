@@ -13,13 +13,12 @@ from dataclasses import dataclass, field
 from engine.certify import Certificate, certify
 from engine.objective import evaluate
 from engine.problem import Problem
+from engine.screening import screen_branches
 from engine.sumt import BranchOutcome, ProgressCallback, initial_placements, run_branch
 
 CERTIFY_CANDIDATES = 3
 SCREEN_ITERATIONS = 8
 SCREEN_SEGMENTS = 8
-#: Objective calls per screening run: about two per iteration, the line searches included.
-SCREEN_CALLS = 2 * SCREEN_ITERATIONS
 REFINE_BRANCHES = 2
 #: Share of the progress bar for the solve on the whole path; subdivided pieces share the rest.
 WHOLE_PATH_SHARE = 0.8
@@ -130,25 +129,21 @@ def solve_single(
     robot = problem.robot
     branches = problem.settings.branches or tuple(range(len(robot.ik.branches)))
     screening = problem.coarse(SCREEN_SEGMENTS)
-    screened: list[BranchOutcome] = []
-    for i, b in enumerate(branches):
-        # Screening gets at most a quarter of the time left, shared by the branches left.
-        share = 0.25 * (deadline - time.monotonic()) / (len(branches) - i)
-        if problem.initial is not None:
-            start = problem.initial
-        else:
-            start = initial_placements(screening, b, count=1)[0]
-        name = f"{label}screening branch {b} ({robot.ik.branches[b]})"
-        report.phase(PhaseProgress.SCREEN_SHARE * i / len(branches),
-                     PhaseProgress.SCREEN_SHARE / len(branches), objective=False)
-        screened.append(run_branch(screening, b, start, time.monotonic() + share, report, name,
-                                   max_stages=1, inner_iterations=SCREEN_ITERATIONS,
-                                   max_calls=SCREEN_CALLS))
+    if problem.initial is not None:
+        starts = np.repeat(problem.initial[None], len(branches), axis=0)
+    else:
+        starts = np.stack([initial_placements(screening, b, count=1)[0] for b in branches])
+    report.phase(0.0, PhaseProgress.SCREEN_SHARE, objective=False)
+    # Screening gets at most a quarter of the time left.
+    screened = screen_branches(screening, branches, starts,
+                               time.monotonic() + 0.25 * (deadline - time.monotonic()),
+                               SCREEN_ITERATIONS, report, label)
     chosen_for_refine = sorted(screened, key=_screen_rank)[:REFINE_BRANCHES]
+    # Screening numbers are of the coarse path; report every branch on the whole path.
+    whole = evaluate(problem, np.stack([o.X for o in screened]), np.asarray(branches))
     by_branch = {}
-    for o in screened:
-        # Screening numbers are of the coarse path; report every branch on the whole path.
-        o.evaluation = evaluate(problem, o.X[None], o.branch)
+    for i, o in enumerate(screened):
+        o.evaluation = whole.take([i])
         o.penalty_free = bool(o.evaluation.satisfied(problem.safe_distance)[0])
         by_branch[o.branch] = o
     incumbent = min((o.objective for o in screened if o.penalty_free), default=np.inf)

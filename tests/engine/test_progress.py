@@ -23,7 +23,7 @@ def test_progress_is_monotone_and_ends_done(case: str) -> None:
     assert all(a <= b for a, b in zip(fractions, fractions[1:]))
     assert seen[-1][0] == "done" and fractions[-1] == 1.0
     stages = [s for s, _, _, _ in seen]
-    assert any(s.startswith("screening branch") for s in stages)
+    assert any(s.startswith("screening 8 branches") for s in stages)
     assert any(s.startswith("certifying branch") for s in stages)
     # The bar spreads over the solve, not a jump from 0 to 1 at the end.
     assert any(0.2 < f < 0.9 for f in fractions)
