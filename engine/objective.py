@@ -150,8 +150,16 @@ def joint_trajectory(
 
 
 def signed_manipulability(problem: Problem, q: Array, frames: Array | None = None) -> Array:
-    """det J (signed, square arms) or sqrt det(J J^T) (redundant arms) for ``q (..., n)``."""
-    J = problem.robot.chain.jacobian(q, frames)
+    """det J (signed, square arms) or sqrt det(J J^T) (redundant arms) for ``q (..., n)``.
+
+    Arms whose family has a closed form (:attr:`RobotModel.det_jacobian`) use it: no frames and
+    no 6 x 6 determinant per sample. ``frames`` may pass ``chain.frames(q)`` when the caller
+    has them.
+    """
+    robot = problem.robot
+    if robot.det_jacobian is not None:
+        return robot.det_jacobian(q)
+    J = robot.chain.jacobian(q, frames)
     # The sign of det J tells the certificate when the path crosses a singularity.
     return np.linalg.det(J) if J.shape[-1] == 6 else manipulability_measure(J)
 
@@ -202,7 +210,10 @@ def evaluate(
     B, S = reachable.shape
     w = s.weights[None, :]
 
-    frames = robot.chain.frames(q)
+    # Frames are for the collision scene and the geometric Jacobian; skip them when neither
+    # needs them.
+    needs_frames = problem.scene is not None or robot.det_jacobian is None
+    frames = robot.chain.frames(q) if needs_frames else None
     det_j = signed_manipulability(problem, q, frames)
     floor = 1e-3 * problem.det_ref
     inv = 1.0 / np.maximum(np.abs(det_j), floor)

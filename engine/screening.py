@@ -42,6 +42,10 @@ MAX_STEP = 0.25
 #: largest component is this (m or rad).
 FIRST_STEP = 0.02
 BACKTRACKS = 4
+#: A branch whose F is this many times the F of the branches kept, after ``DROP_AFTER``
+#: iterations, stops screening.
+DROP_FACTOR = 10.0
+DROP_AFTER = 2
 GTOL = 1e-5
 FTOL = 1e-9
 
@@ -69,10 +73,16 @@ def screen_branches(
     starts: Array,
     deadline: float,
     iterations: int,
+    keep: int,
     progress: ProgressCallback | None = None,
     label: str = "",
 ) -> list[BranchOutcome]:
     """The first SUMT stage on every branch of ``branches`` from ``starts (len(branches), 6)``.
+
+    ``keep`` is how many branches the caller continues: from iteration ``DROP_AFTER`` on, a
+    branch whose penalised objective is more than ``DROP_FACTOR`` times the ``keep``-th best
+    stops (it cannot be among those continued unless it gains that factor in the few
+    iterations left).
 
     Returns one :class:`BranchOutcome` per branch, in the order given, evaluated on
     ``problem``'s samples (stage 0, at that branch's beta_0). At ``deadline``
@@ -155,6 +165,7 @@ def screen_branches(
                 s.H = None
                 if s.failures >= 2:
                     s.done = "line search failed"
+            _drop_hopeless(state, keep, it + 1)
             if progress is not None:
                 best = min(s.F * s.f_m0 for s in state)
                 progress(f"{label}screening {len(state)} branches", (it + 1) / iterations,
@@ -170,6 +181,17 @@ def screen_branches(
         out.append(_outcome(problem, s.branch, final[i], ev.take([i]), s.beta, s.iterations,
                             s.evaluations + 2, history[s.branch], message, timed_out))
     return out
+
+
+def _drop_hopeless(state: list[_Branch], keep: int, iteration: int) -> None:
+    """Stop the branches whose F is over ``DROP_FACTOR`` times the ``keep``-th best F."""
+    if iteration < DROP_AFTER or len(state) <= keep:
+        return
+    F = sorted(s.F * s.f_m0 for s in state)
+    bar = DROP_FACTOR * F[keep - 1]
+    for s in state:
+        if not s.done and s.F * s.f_m0 > bar:
+            s.done = f"dropped: F over {DROP_FACTOR:g} x the {keep} best branches'"
 
 
 def _projected(g: Array, z: Array, lo: Array, hi: Array) -> Array:

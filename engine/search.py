@@ -14,7 +14,7 @@ from engine.certify import Certificate, certify
 from engine.objective import evaluate
 from engine.problem import Problem
 from engine.screening import screen_branches
-from engine.sumt import BranchOutcome, ProgressCallback, initial_placements, run_branch
+from engine.sumt import BranchOutcome, ProgressCallback, branch_initial_placements, run_branch
 
 CERTIFY_CANDIDATES = 3
 SCREEN_ITERATIONS = 8
@@ -132,12 +132,12 @@ def solve_single(
     if problem.initial is not None:
         starts = np.repeat(problem.initial[None], len(branches), axis=0)
     else:
-        starts = np.stack([initial_placements(screening, b, count=1)[0] for b in branches])
+        starts = np.stack([X[0] for X in branch_initial_placements(screening, branches, count=1)])
     report.phase(0.0, PhaseProgress.SCREEN_SHARE, objective=False)
     # Screening gets at most a quarter of the time left.
     screened = screen_branches(screening, branches, starts,
                                time.monotonic() + 0.25 * (deadline - time.monotonic()),
-                               SCREEN_ITERATIONS, report, label)
+                               SCREEN_ITERATIONS, REFINE_BRANCHES, report, label)
     chosen_for_refine = sorted(screened, key=_screen_rank)[:REFINE_BRANCHES]
     # Screening numbers are of the coarse path; report every branch on the whole path.
     whole = evaluate(problem, np.stack([o.X for o in screened]), np.asarray(branches))

@@ -37,9 +37,14 @@ FD_STEP = 1e-6
 INITIAL_SAMPLES = 384
 #: Candidates re-ranked with collision checking, of those ranked without it.
 INITIAL_SHORTLIST = 16
+#: The first ranking round: every candidate on at most this many chords of the path, without
+#: collision; the best ``PRESCREEN_KEEP`` of each branch go on to the full (coarse) path.
+PRESCREEN_SEGMENTS = 2
+PRESCREEN_KEEP = 48
 BETA_GROWTH = 10.0
 MAX_STAGES = 8
 INNER_ITERATIONS = 60
+INNER_FTOL = 1e-6
 
 
 class Deadline(Exception):
@@ -112,18 +117,48 @@ def initial_placements(
 ) -> Array:
     """Candidate initial locations ``(count, 6)`` for ``branch``, best first.
 
+    One branch of :func:`branch_initial_placements`.
+    """
+    return branch_initial_placements(problem, (branch,), count, samples)[0]
+
+
+def branch_initial_placements(
+    problem: Problem, branches: tuple[int, ...], count: int = 4, samples: int = INITIAL_SAMPLES
+) -> list[Array]:
+    """Candidate initial locations ``(count, 6)`` for each of ``branches``, best first.
+
     Candidate poses of the flange come from the paper's joint vectors and from a seeded sample
-    of ``samples`` joint vectors; each pose is solved on ``branch`` (so the candidate lies in
-    that branch's region) and the part is placed so the middle path frame is at the tool (sec.
-    7.2). The placements are moved into the user's bounds and ranked by the penalised objective
-    at beta = 1e3 relative weight, so a start that buries the part in the robot loses. The
-    ranking runs in two rounds: every candidate without collision checking (IK, |det J| and
-    joint limits are cheap), then the best ``INITIAL_SHORTLIST`` again with it.
+    of ``samples`` joint vectors per branch; each pose is solved on the branch (so the candidate
+    lies in that branch's region) and the part is placed so the middle path frame is at the tool
+    (sec. 7.2). The placements are moved into the user's bounds and ranked by the penalised
+    objective at beta = 1e3 relative weight, so a start that buries the part in the robot
+    loses. The ranking runs in rounds, each on fewer candidates and a finer or fuller model:
+    every candidate without collision checking on at most ``PRESCREEN_SEGMENTS`` chords of the
+    path, the best ``PRESCREEN_KEEP`` on ``problem``'s samples without collision (IK, |det J|
+    and joint limits are cheap), then the best ``INITIAL_SHORTLIST`` with it. Every branch's
+    candidates share each round's evaluation (one IK branch per row).
 
     A placement problem has several local optima per branch region; the sample size is what
     makes the start land in the best one's basin across seeds (measured on the six bench jobs,
     seeds 0-9: 48 samples left gaps up to 16 % to the best known, 384 samples at most 1 %).
     """
+    candidates = [_candidates(problem, b, samples) for b in branches]
+    bare = replace(problem, scene=None)
+    rounds = [(bare.coarse(PRESCREEN_SEGMENTS), PRESCREEN_KEEP)]
+    if problem.scene is not None:
+        rounds.append((bare, INITIAL_SHORTLIST))
+    rounds.append((problem, count))
+    for model, keep in rounds:
+        if all(len(X) <= keep for X, _ in candidates) and model is not problem:
+            continue
+        order = _ranked(model, candidates, branches)
+        candidates = [(X[o[:keep]], m[o[:keep]]) for (X, m), o in zip(candidates, order)]
+    return [X for X, _ in candidates]
+
+
+def _candidates(problem: Problem, branch: int, samples: int) -> tuple[Array, Array]:
+    """Placements ``(C, 6)`` from the paper's and ``samples`` random joint vectors posed on
+    ``branch``, and |det J| at each candidate's pose ``(C,)``."""
     robot = problem.robot
     rng = np.random.default_rng(problem.settings.seed + 7919 * branch)
     paper = np.array(paper_initial_joints(problem))
@@ -138,25 +173,29 @@ def initial_placements(
         q_b, ok = q_all, np.ones(len(q_all), bool)
     q_b, T = q_b[ok], T[ok]
     measure = np.abs(signed_manipulability(problem, q_b))
-    mid = len(problem.frames) // 2
-    point = problem.frames[mid]
+    point = problem.frames[len(problem.frames) // 2]
     # [part] = [robot][tool][point(mid)]^-1, eq. 1 solved for the part.
     part = T @ problem.tcp @ inverse(point)
-    X = problem.variables.clip(matrix_to_placement(part))
-    if problem.scene is not None and len(X) > INITIAL_SHORTLIST:
-        keep = _ranked(replace(problem, scene=None), X, branch, measure)[:INITIAL_SHORTLIST]
-        X, measure = X[keep], measure[keep]
-    return X[_ranked(problem, X, branch, measure)[:count]]
+    return problem.variables.clip(matrix_to_placement(part)), measure
 
 
-def _ranked(problem: Problem, X: Array, branch: int, measure: Array) -> Array:
-    """Indices of placements ``X`` by the penalised objective on ``problem``'s samples, best
-    first (``measure``, |det J| of each candidate's pose, breaks ties)."""
-    ev = evaluate(problem, X, branch)
-    f_m0 = max(float(np.median(ev.f_m)), 1e-12)
-    score = ev.f_m + 1e3 * f_m0 * ev.penalty / max(len(problem.frames) - 1, 1)
-    score = score - 1e-9 * measure  # stable tie-break
-    return np.argsort(score, kind="stable")
+def _ranked(
+    problem: Problem, candidates: list[tuple[Array, Array]], branches: tuple[int, ...]
+) -> list[Array]:
+    """For each branch's candidates ``(X, measure)``, their indices by the penalised objective
+    on ``problem``'s samples, best first (``measure``, |det J| at each candidate's pose, breaks
+    ties). Every branch's candidates go through one evaluation."""
+    sizes = [len(X) for X, _ in candidates]
+    ev = evaluate(problem, np.concatenate([X for X, _ in candidates]),
+                  np.repeat(np.asarray(branches), sizes))
+    n_seg = max(len(problem.frames) - 1, 1)
+    out = []
+    for (X, measure), f_m, pen in zip(candidates, np.split(ev.f_m, np.cumsum(sizes)[:-1]),
+                                      np.split(ev.penalty, np.cumsum(sizes)[:-1])):
+        f_m0 = max(float(np.median(f_m)), 1e-12)
+        score = f_m + 1e3 * f_m0 * pen / n_seg - 1e-9 * measure  # stable tie-break
+        out.append(np.argsort(score, kind="stable"))
+    return out
 
 
 def run_branch(
@@ -240,7 +279,7 @@ def run_branch(
 
         try:
             res = minimize(fun, z, jac=True, method="L-BFGS-B", bounds=bounds, callback=callback,
-                           options={"maxiter": inner_iterations, "ftol": 1e-9, "gtol": 1e-5,
+                           options={"maxiter": inner_iterations, "ftol": INNER_FTOL, "gtol": 1e-5,
                                     "maxfun": max_calls or 15000})
             z = np.asarray(res.x)
         except Deadline:

@@ -20,6 +20,7 @@ that theta5 stays accurate near the wrist singularity.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from itertools import product
 
@@ -318,6 +319,32 @@ class OPWSolver(AnalyticBranches):
         """Branch index ``(N,)`` of controller joint vectors ``q (N, 6)`` (-1 if ambiguous)."""
         q = np.atleast_2d(np.asarray(q, dtype=float))
         return branch_of_solution(self, opw_forward(self.params, q), q)
+
+    def det_jacobian(self, q: Array) -> Array:
+        """det J of tool0 (eq. 9, base frame) for controller joints ``q (..., 6)``, in closed form.
+
+        A spherical wrist splits the Jacobian at the wrist centre into blocks, det J =
+        det(A) det(C): A the wrist centre's linear velocity from joints 1-3, C the wrist's
+        angular part (det C = sin theta5); moving the reference point to tool0 leaves det J as
+        it is. For the OPW geometry this is
+
+            det J = -s c2 k sin(theta3 + phi) (a1 + c2 sin theta2 + k sin(theta2 + theta3 + phi)) sin theta5
+
+        with ``k = hypot(a2, c3)``, ``phi = atan2(a2, c3)`` and ``s`` the product of the sign
+        corrections: the elbow factor, the wrist centre's distance from axis 1 within the arm
+        plane (the shoulder singularity) and the wrist. The lateral offset b does not enter:
+        joints 2 and 3 move the wrist centre within the arm plane, so only joint 1's velocity
+        normal to that plane counts. It matches the geometric Jacobian's determinant to
+        rounding (tests/engine/test_kinematics.py).
+        """
+        p = self.params
+        th = p.to_internal(q)
+        t2, t3, t5 = th[..., 1], th[..., 2], th[..., 4]
+        k = math.hypot(p.a2, p.c3)
+        phi = math.atan2(p.a2, p.c3)
+        shoulder = p.a1 + p.c2 * np.sin(t2) + k * np.sin(t2 + t3 + phi)
+        s = float(np.prod(p.sign_corrections))
+        return (-s * p.c2 * k) * np.sin(t3 + phi) * shoulder * np.sin(t5)
 
     def all_solutions(self, T: Array) -> Array:
         """Every branch's solution for one pose ``(4, 4)`` plus in-limit +-2 pi copies, ``(M, 6)``."""

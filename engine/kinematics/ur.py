@@ -219,6 +219,22 @@ class URSolver(AnalyticBranches):
         q = np.atleast_2d(np.asarray(q, dtype=float))
         return branch_of_solution(self, ur_forward(self.params, q), q)
 
+    def det_jacobian(self, q: Array) -> Array:
+        """det J of tool0 (eq. 9, base frame) for joints ``q (..., 6)``, in closed form.
+
+            det J = a2 a3 sin theta3 sin theta5 (a2 cos theta2 + a3 cos(theta2 + theta3) + d5 sin(theta2 + theta3 + theta4))
+
+        the elbow, wrist and shoulder singularities of the UR arms (Hawkins 2013, sec. 4). It
+        matches the geometric Jacobian's determinant to rounding
+        (tests/engine/test_kinematics.py).
+        """
+        p = self.params
+        q = np.asarray(q, dtype=float)
+        t2, t3, t4, t5 = q[..., 1], q[..., 2], q[..., 3], q[..., 4]
+        t23 = t2 + t3
+        shoulder = p.a2 * np.cos(t2) + p.a3 * np.cos(t23) + p.d5 * np.sin(t23 + t4)
+        return (p.a2 * p.a3) * np.sin(t3) * np.sin(t5) * shoulder
+
     def all_solutions(self, T: Array) -> Array:
         """Every branch's solution for one pose ``(4, 4)`` plus in-limit +-2 pi copies, ``(M, 6)``."""
         sols = [self.solve(np.asarray(T)[None], b)[0][0] for b in range(8)]

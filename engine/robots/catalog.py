@@ -323,6 +323,7 @@ def load_robot(robot_id: str) -> RobotModel:
         reach=reach,
         vendor=entry.vendor,
         source=entry.source,
+        det_jacobian=ik.det_jacobian,
     )
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Protocol
 
@@ -64,6 +65,8 @@ class RobotModel:
         reach: radius of the workspace sphere about the shoulder, for sanity checks and seeding.
         vendor: maker's name; source: where the parameters were taken from.
         joint_names: controller joint names, in chain order (default joint_1 .. joint_n).
+        det_jacobian: det J of tool0 for joints ``q (..., n)`` in closed form, where the arm's
+            family has one (OPW, UR); None: from the geometric Jacobian.
     """
 
     id: str
@@ -80,6 +83,7 @@ class RobotModel:
     vendor: str = ""
     source: str = ""
     joint_names: tuple[str, ...] = ()
+    det_jacobian: Callable[[Array], Array] | None = None
 
     @property
     def n_joints(self) -> int:

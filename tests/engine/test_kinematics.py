@@ -109,6 +109,27 @@ def test_singular_poses_give_finite_solutions_without_warnings() -> None:
                 assert dp.max(initial=0.0) < 1e-9 and dr.max(initial=0.0) < 1e-7
 
 
+@pytest.mark.parametrize("robot_id", robot_ids())
+def test_closed_form_det_j_equals_the_geometric_jacobians(robot_id: str) -> None:
+    m = load_robot(robot_id)
+    assert m.det_jacobian is not None
+    q = np.random.default_rng(3).uniform(-np.pi, np.pi, size=(500, 6))
+    numeric = np.linalg.det(m.chain.jacobian(q))
+    closed = m.det_jacobian(q)
+    # Signed: the certificate reads a singularity crossing from the sign.
+    assert np.max(np.abs(closed - numeric)) < 1e-12 * max(1.0, float(np.max(np.abs(numeric))))
+    # ... and zero exactly on the singular sets the formula names (here the wrist: theta5 = 0).
+    params = catalog_entry(robot_id).params
+    q_wrist = q.copy()
+    if isinstance(params, OPWParameters):
+        theta = params.to_internal(q)
+        theta[:, 4] = 0.0
+        q_wrist = params.to_controller(theta)
+    else:
+        q_wrist[:, 4] = 0.0
+    assert np.max(np.abs(m.det_jacobian(q_wrist))) < 1e-15
+
+
 @pytest.mark.parametrize("robot_id", [r for r in robot_ids() if isinstance(catalog_entry(r).params, OPWParameters)])
 def test_opw_chain_equals_opw_closed_form_forward(robot_id: str) -> None:
     m = load_robot(robot_id)

@@ -1,0 +1,110 @@
+"""Lockstep screening of the IK branches and the batched evaluation it rests on."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from engine import solve
+from engine.objective import evaluate
+from engine.problem import Problem, build_problem
+from engine.screening import screen_branches
+from engine.sumt import branch_initial_placements
+from schemas.job import parse_job
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def _problem(path: str) -> Problem:
+    return build_problem(parse_job((ROOT / path).read_text()))
+
+
+@pytest.fixture(scope="module")
+def extended() -> Problem:
+    """The paper's part with a post beside the seam: collision is active near its optima."""
+    return _problem("examples/paper_extended_part.json")
+
+
+@pytest.fixture(scope="module")
+def bounded() -> Problem:
+    """A cell with bounded x and y and fixed z, roll, pitch."""
+    return _problem("bench/jobs/abb_rectangle_cell.json")
+
+
+def _near(problem: Problem, n: int, seed: int) -> np.ndarray:
+    X0 = branch_initial_placements(problem.coarse(8), (0,), count=1)[0][0]
+    rng = np.random.default_rng(seed)
+    return problem.variables.clip(X0 + rng.normal(scale=0.02, size=(n, 6)))
+
+
+def test_per_row_branches_equal_one_call_per_branch(extended: Problem) -> None:
+    X = _near(extended, 6, seed=1)
+    branches = np.array([0, 3, 0, 5, 3, 7])
+    mixed = evaluate(extended, X, branches)
+    for b in np.unique(branches):
+        rows = np.flatnonzero(branches == b)
+        alone = evaluate(extended, X[rows], int(b))
+        np.testing.assert_array_equal(mixed.q[rows], alone.q)
+        np.testing.assert_array_equal(mixed.f_m[rows], alone.f_m)
+        np.testing.assert_array_equal(mixed.penalty[rows], alone.penalty)
+        np.testing.assert_array_equal(mixed.clearance[rows], alone.clearance)
+
+
+def test_stencils_of_k_rows_give_the_objective_of_plain_rows(extended: Problem) -> None:
+    # The box seam's optimum buries the tool in the extended part's post (the paper's case).
+    first = solve(_problem("examples/paper_box_seam.json")).best
+    free = extended.variables.free
+    rng = np.random.default_rng(2)
+    bases = first.X + rng.normal(scale=1e-3, size=(3, 6)) * (~extended.variables.fixed)
+    rows = []
+    for X in bases:
+        rows.append(X)
+        for i in free:
+            step = X.copy()
+            step[i] += 1e-6
+            rows.append(step)
+    X = np.array(rows)
+    branches = np.repeat([first.branch, first.branch, (first.branch + 1) % 8], len(free) + 1)
+    plain = evaluate(extended, X, branches)
+    assert np.any(plain.f_ca > 0), "the test needs points where collision is active"
+    stencil = evaluate(extended, X, branches, stencil=len(free) + 1)
+    np.testing.assert_array_equal(stencil.f_ca, plain.f_ca)
+    np.testing.assert_array_equal(stencil.total(1e3), plain.total(1e3))
+    with pytest.raises(ValueError, match="stencil"):
+        evaluate(extended, X[:-1], branches[:-1], stencil=len(free) + 1)
+
+
+def test_screening_descends_within_bounds_and_drops_hopeless_branches(bounded: Problem) -> None:
+    coarse = bounded.coarse(8)
+    branches = tuple(range(8))
+    starts = np.stack([X[0] for X in branch_initial_placements(coarse, branches, count=1)])
+    out = screen_branches(coarse, branches, starts, time.monotonic() + 60.0, 8, keep=2)
+    assert [o.branch for o in out] == list(branches)
+    lo, hi = bounded.variables.lower, bounded.variables.upper
+    for o, X0 in zip(out, starts):
+        assert o.stages == 1 and not o.timed_out
+        F = [h.objective for h in o.history]
+        assert all(b <= a for a, b in zip(F, F[1:])), (o.branch, F)
+        assert all(np.all(np.array(h.x) >= lo) and np.all(np.array(h.x) <= hi) for h in o.history)
+        start = evaluate(coarse, X0[None], o.branch).total(o.beta)[0]
+        assert o.evaluation.total(o.beta)[0] <= start
+    # Half of this robot's branches cannot reach the seam from the cell's bounds: their F is
+    # far above the two best, and they stop early.
+    final = sorted(o.evaluation.total(o.beta)[0] for o in out)
+    dropped = [o for o in out if "dropped" in o.message]
+    assert dropped
+    for o in dropped:
+        assert o.iterations < 8
+        assert o.evaluation.total(o.beta)[0] > final[1]  # not among the two continued
+
+
+def test_screening_stops_at_the_deadline(bounded: Problem) -> None:
+    coarse = bounded.coarse(8)
+    branches = (0, 4)
+    starts = np.stack([X[0] for X in branch_initial_placements(coarse, branches, count=1)])
+    out = screen_branches(coarse, branches, starts, time.monotonic() - 1.0, 8, keep=2)
+    assert all(o.timed_out and o.message == "time limit reached" for o in out)
+    np.testing.assert_array_equal(np.stack([o.X for o in out]), starts)
