@@ -7,7 +7,8 @@ chosen branch and checks, at every sample:
 
 * reach: IK has a solution on the branch;
 * joint limits (eq. 11) against the true limits (no optimisation margin);
-* clearance >= SD (eq. 21) with exact distances (no prefilter lower bounds);
+* clearance >= SD (eq. 21): the exact smallest distance per sample (pairs whose lower bound is
+  far beyond it are not queried exactly; they cannot be the smallest);
 * continuity: no change of branch and no joint jump. A branch change shows as det J changing sign
   between neighbours (the path crossed a singular surface); a jump as a joint moving more than
   ``max(10 * step_rad, 10 degrees)`` between neighbours, which no controller follows smoothly;
@@ -30,6 +31,9 @@ from engine.problem import Problem
 from engine.transforms import Array
 
 MAX_VIOLATIONS = 50
+#: Pairs whose cheap lower bound clears the safe distance by this much skip the exact query
+#: (:meth:`engine.collision.CollisionScene.nearest`); the clearance per sample stays exact.
+CERTIFY_PRUNE_M = 0.05
 
 
 @dataclass(frozen=True)
@@ -122,7 +126,7 @@ def certify(problem: Problem, X: Array, branch: int) -> Certificate:
     min_where = None
     if problem.scene is not None:
         part_poses = np.broadcast_to(problem.part_poses(X[None])[0], (len(samples), 4, 4))
-        table = problem.scene.distances(frames, part_poses, None)
+        table = problem.scene.nearest(frames, part_poses, problem.safe_distance + CERTIFY_PRUNE_M)
         clearance = np.where(reachable, table.minimum, np.inf)
         names = table.closest_names()
         sd = problem.safe_distance

@@ -388,10 +388,11 @@ class ClearanceTable:
             np.concatenate([self.part, self.environment, self.self_distance], axis=1), axis=1
         )
 
-    def closest_pair(self, sample: int) -> tuple[str, str]:
-        """Names of the two objects of the closest pair of one sample."""
+    def closest_pair(self, sample: int, column: int | None = None) -> tuple[str, str]:
+        """Names of the two objects of the closest pair of one sample (``column``: its
+        :meth:`closest_index`, when the caller has it)."""
         M = len(self.shape_names)
-        j = int(self.closest_index()[sample])
+        j = int(self.closest_index()[sample]) if column is None else int(column)
         if j < M:
             return self.shape_names[j], self.part_name
         if j < 2 * M:
@@ -402,7 +403,8 @@ class ClearanceTable:
 
     def closest_names(self) -> list[str]:
         """Per sample "shape | obstacle" of the closest pair (for diagnoses, not the hot loop)."""
-        return [" | ".join(self.closest_pair(i)) for i in range(self.minimum.shape[0])]
+        columns = self.closest_index()
+        return [" | ".join(self.closest_pair(i, c)) for i, c in enumerate(columns.tolist())]
 
 
 # --------------------------------------------------------------------------------------------
@@ -812,6 +814,33 @@ class CollisionScene:
             minimum=minimum,
             threshold=thr,
         )
+
+    def nearest(
+        self, frames: Array, part_poses: Array | None = None, exact_below: float = 0.05
+    ) -> ClearanceTable:
+        """Distances whose per-sample minimum, and the pair that attains it, are exact everywhere.
+
+        A first pass prunes with the bounds of :meth:`distances` at ``exact_below``: where a
+        sample's minimum lies below it, that minimum is exact (every pair left as a bound is
+        farther). The samples where every pair is at least ``exact_below`` away are computed
+        again with every pair exact. Same table as :meth:`distances` with ``exact_below``
+        (pruned pairs read as bounds), at a fraction of the cost of ``exact_below=None`` when
+        the robot works close to the part, as a welding torch does.
+        """
+        F = np.asarray(frames, dtype=float)
+        F = F[None] if F.ndim == 3 else F
+        table = self.distances(F, part_poses, exact_below)
+        rows = np.flatnonzero(table.minimum >= table.threshold)
+        if rows.size == 0:
+            return table
+        P = None
+        if part_poses is not None:
+            P = np.asarray(part_poses, dtype=float)
+            P = np.broadcast_to(P, (F.shape[0], 4, 4))[rows] if P.shape == (4, 4) else P[rows]
+        again = self.distances(F[rows], P, None)
+        for name in ("part", "environment", "environment_index", "self_distance", "minimum"):
+            getattr(table, name)[rows] = getattr(again, name)
+        return table
 
     def _part_distances(
         self, P: Array, axis: _ShapeAxes, center: Array, Fm: Array, thr: float

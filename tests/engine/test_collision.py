@@ -332,6 +332,26 @@ def test_prefilter_never_changes_distances_below_exact_below(part_kind):
     assert hits > 20  # the comparison saw close pairs and penetrations
 
 
+@pytest.mark.parametrize("part_kind", ["box", "l"])
+def test_nearest_gives_the_exact_minimum_and_closest_pair_everywhere(part_kind):
+    part = PartGeometry.from_box([0.3, 0.2, 0.1]) if part_kind == "box" else PartGeometry.from_mesh(l_mesh())
+    scene = _random_scene(part)
+    rng = np.random.default_rng(9)
+    n = 200
+    F = np.tile(np.eye(4), (n, 3, 1, 1))
+    F[:, 1] = random_poses(rng, n, 0.6)
+    F[:, 2] = F[:, 1] @ homogeneous(
+        rpy_to_matrix(*rng.uniform(-np.pi, np.pi, (3, n))), np.tile([0.3, 0, 0], (n, 1))
+    )
+    poses = random_poses(rng, n, 0.3)
+    exact = scene.distances(F, poses, exact_below=None)
+    near = scene.nearest(F, poses, exact_below=0.05)
+    far = exact.minimum >= 0.05
+    assert far.sum() > 10 and (~far).sum() > 10  # both passes are exercised
+    np.testing.assert_allclose(near.minimum, exact.minimum, atol=1e-9)
+    assert near.closest_names() == exact.closest_names()
+
+
 def test_torus_hole_is_clear_and_tube_is_solid():
     part = PartGeometry.from_mesh(torus_mesh())
     assert part.kind == "solid"
