@@ -40,18 +40,32 @@ def fit_turns(q: Array, lower: Array, upper: Array) -> Array:
     """Unwrap ``q (..., S, n)`` along S and shift each joint by 2 pi k to fit ``[lower, upper]``.
 
     k is chosen per joint and trajectory among -2..2 to minimise the summed squared violation
-    (the joint-limit penalty, eq. 16), then the distance of the mean from mid-range.
+    (the joint-limit penalty, eq. 16), then the distance of the mean from mid-range. Where some
+    k puts the whole trajectory inside the limits (its minimum and maximum tell), the violation
+    is zero and only the centring decides; the violation sums are computed for the others only.
     """
     qu = np.unwrap(q, axis=-2)
-    shifted = qu[..., None] + 2.0 * np.pi * _TURNS  # (..., S, n, 5)
-    lo = lower[:, None]
-    hi = upper[:, None]
-    viol = np.maximum(lo - shifted, 0.0) + np.maximum(shifted - hi, 0.0)
-    cost = np.sum(viol**2, axis=-3)  # (..., n, 5)
-    centre = np.abs(np.mean(shifted, axis=-3) - (lo + hi) / 2.0)
+    lower = np.asarray(lower, dtype=float)
+    upper = np.asarray(upper, dtype=float)
+    shift = 2.0 * np.pi * _TURNS  # (5,)
+    q_min = np.min(qu, axis=-2)[..., None] + shift  # (..., n, 5)
+    q_max = np.max(qu, axis=-2)[..., None] + shift
+    inside = (q_min >= lower[:, None]) & (q_max <= upper[:, None])
+    centre = np.abs(np.mean(qu, axis=-2)[..., None] + shift - ((lower + upper) / 2.0)[:, None])
     # Violation dominates; the centring term only breaks ties between copies that both fit.
-    best = np.argmin(cost * 1e6 + centre * 1e-6, axis=-1)  # (..., n)
-    return qu + 2.0 * np.pi * _TURNS[best][..., None, :]
+    key = np.where(inside, 0.0, np.inf) + centre * 1e-6
+    outside = ~np.any(inside, axis=-1)  # (..., n): no copy fits, weigh the violations
+    if np.any(outside):
+        lead, joint = np.nonzero(outside.reshape(-1, outside.shape[-1]))
+        flat = qu.reshape((-1,) + qu.shape[-2:])  # (M, S, n)
+        traj = flat[lead, :, joint][..., None] + shift  # (K, S, 5)
+        lo, hi = lower[joint][:, None, None], upper[joint][:, None, None]
+        viol = np.maximum(lo - traj, 0.0) + np.maximum(traj - hi, 0.0)
+        key.reshape(-1, *key.shape[-2:])[lead, joint] = (
+            np.sum(viol**2, axis=-2) * 1e6 + centre.reshape(-1, *centre.shape[-2:])[lead, joint] * 1e-6
+        )
+    best = np.argmin(key, axis=-1)  # (..., n)
+    return qu + shift[best][..., None, :]
 
 
 def limit_violation(q: Array, lower: Array, upper: Array) -> Array:
