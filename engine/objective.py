@@ -108,8 +108,9 @@ Branches = int | Array
 def solve_branches(problem: Problem, T: Array, branch: Branches) -> tuple[Array, Array]:
     """IK of flange poses ``T (B, S, 4, 4)`` on ``branch``: ``q (B, S, n)``, ``residual (B, S)``.
 
-    With one branch per placement the rows of each branch go to the solver together, in their
-    order (a numerical solver warm-starts along them).
+    With one branch per placement, a closed-form solver takes them all in one call; for others
+    the rows of each branch go to the solver together, in their order (a numerical solver
+    warm-starts along them).
     """
     robot = problem.robot
     B, S = T.shape[:2]
@@ -118,6 +119,9 @@ def solve_branches(problem: Problem, T: Array, branch: Branches) -> tuple[Array,
         q, residual = robot.ik.solve(flat, int(branch))
         return q.reshape(B, S, robot.n_joints), np.asarray(residual, dtype=float).reshape(B, S)
     per_row = np.repeat(np.asarray(branch, dtype=np.int64).reshape(B), S)
+    if getattr(robot.ik, "per_row_branches", False):  # closed forms: one call for the batch
+        q, residual = robot.ik.solve(flat, per_row)
+        return q.reshape(B, S, robot.n_joints), np.asarray(residual, dtype=float).reshape(B, S)
     q = np.empty((B * S, robot.n_joints))
     residual = np.empty(B * S)
     for b in np.unique(per_row).tolist():

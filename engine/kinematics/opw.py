@@ -109,12 +109,33 @@ def branch_of_solution(solver: AnalyticBranches, T: Array, q: Array, tol: float 
 
 
 class AnalyticBranches:
-    """Protocol-ish base of the closed-form solvers: ``branches`` and ``solve`` (see IKSolver)."""
+    """Protocol-ish base of the closed-form solvers: ``branches`` and ``solve`` (see IKSolver).
+
+    Their ``solve`` also takes one branch per pose, ``branch (N,)``: the closed form picks its
+    signs per row, so a batch mixing branches costs one call.
+    """
 
     branches: tuple[str, ...]
+    per_row_branches = True
 
-    def solve(self, T: Array, branch: int, seed: Array | None = None) -> tuple[Array, Array]:
+    def solve(self, T: Array, branch: int | Array, seed: Array | None = None) -> tuple[Array, Array]:
         raise NotImplementedError
+
+
+def branch_bits(branch: int | Array, n: int) -> tuple[Array, Array, Array]:
+    """Bits 0, 1 and 2 of ``branch`` (one for all ``n`` poses, or one per pose) as booleans.
+
+    Raises:
+        ValueError: a branch outside 0..7, or a per-pose array of the wrong length.
+    """
+    b = np.asarray(branch)
+    if b.ndim and b.shape != (n,):
+        raise ValueError(f"branch must be one index or one per pose ({n}), got shape {b.shape}")
+    if np.any((b < 0) | (b >= 8)):
+        bad = int(np.ravel(b)[np.flatnonzero((np.ravel(b) < 0) | (np.ravel(b) >= 8))[0]])
+        raise ValueError(f"branch {bad} out of range; branches are 0..7")
+    b = b.astype(np.int64)
+    return (b & 1) != 0, (b & 2) != 0, (b & 4) != 0
 
 
 @dataclass(frozen=True)
@@ -212,8 +233,10 @@ class OPWSolver(AnalyticBranches):
         self._sign = np.asarray(params.sign_corrections, dtype=float)
         self._offset = np.asarray(params.offsets, dtype=float)
 
-    def solve(self, T: Array, branch: int, seed: Array | None = None) -> tuple[Array, Array]:
+    def solve(self, T: Array, branch: int | Array, seed: Array | None = None) -> tuple[Array, Array]:
         """One branch of the IK for poses ``T (N, 4, 4)`` of tool0 in the base frame.
+
+        ``branch``: one for every pose, or one per pose ``(N,)``.
 
         Follows opw_kinematics' ``inverse`` for theta1..theta3 (paper sec. 3, position part):
         wrist centre ``C = p - c4 R e_z``; ``n_x1 = sqrt(Cx^2 + Cy^2 - b^2) - a1``; shoulder
@@ -226,15 +249,11 @@ class OPWSolver(AnalyticBranches):
             ``(N,)`` in metres: how far ``s`` lies outside ``[|c2 - k|, c2 + k]`` plus how far the
             wrist centre lies inside the ``|b|`` cylinder about axis 1; 0 where reachable.
         """
-        if not 0 <= branch < 8:
-            raise ValueError(f"branch {branch} out of range; branches are 0..7: {', '.join(self.branches)}")
         p = self.params
         T = np.asarray(T, dtype=float).reshape(-1, 4, 4)
+        elbow_down, back, flip = branch_bits(branch, T.shape[0])
         R = T[:, :3, :3]
         C = T[:, :3, 3] - p.c4 * R[:, :, 2]
-        elbow_up = (branch & 1) == 0
-        front = (branch & 2) == 0
-        flip = (branch & 4) != 0
 
         r2 = C[:, 0] ** 2 + C[:, 1] ** 2 - p.b * p.b
         # Wrist centre inside the b-cylinder about axis 1: no shoulder angle reaches it.
@@ -245,14 +264,9 @@ class OPWSolver(AnalyticBranches):
         dz = C[:, 2] - p.c1
         kappa2 = p.a2 * p.a2 + p.c3 * p.c3
         k = np.sqrt(kappa2)
-        if front:
-            t1 = tmp1 - tmp2
-            reach_x = nx1
-            sgn_x = 1.0
-        else:
-            t1 = tmp1 + tmp2 - np.pi
-            reach_x = nx1 + 2.0 * p.a1
-            sgn_x = -1.0
+        t1 = np.where(back, tmp1 + tmp2 - np.pi, tmp1 - tmp2)
+        reach_x = np.where(back, nx1 + 2.0 * p.a1, nx1)
+        sgn_x = np.where(back, -1.0, 1.0)
         s_sq = reach_x * reach_x + dz * dz
         s = np.sqrt(s_sq)
         residual = cyl_excess + np.maximum(s - (p.c2 + k), 0.0) + np.maximum(abs(p.c2 - k) - s, 0.0)
@@ -266,12 +280,8 @@ class OPWSolver(AnalyticBranches):
         phi = np.arctan2(p.a2, p.c3)
         base2 = sgn_x * np.arctan2(reach_x, dz)
         # opw_kinematics pairs -acos(theta2) with +acos(theta3) in its solutions i / iii.
-        if elbow_up:
-            t2 = base2 - a2_
-            t3 = a3_ - phi
-        else:
-            t2 = base2 + a2_
-            t3 = -a3_ - phi
+        t2 = np.where(elbow_down, base2 + a2_, base2 - a2_)
+        t3 = np.where(elbow_down, -a3_, a3_) - phi
 
         # Wrist: R_ce = (Rz(t1) Ry(t2 + t3))^T R = Rz(t4) Ry(t5) Rz(t6) (ZYZ Euler angles).
         s1, c1 = np.sin(t1), np.cos(t1)
@@ -303,10 +313,9 @@ class OPWSolver(AnalyticBranches):
             t6_sing = np.where(m22 > 0, np.arctan2(m10, m00), np.arctan2(m10, m11))
             t4 = np.where(singular, 0.0, t4)
             t6 = np.where(singular, t6_sing, t6)
-        if flip:
-            t4 = t4 + np.pi
-            t5 = -t5
-            t6 = t6 - np.pi
+        t4 = np.where(flip, t4 + np.pi, t4)
+        t5 = np.where(flip, -t5, t5)
+        t6 = np.where(flip, t6 - np.pi, t6)
 
         theta = np.stack([t1, t2, t3, t4, t5, t6], axis=-1)
         q = wrap_to_pi((theta + self._offset) * self._sign)

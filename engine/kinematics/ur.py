@@ -21,6 +21,7 @@ import numpy as np
 from engine.kinematics.chain import SerialChain
 from engine.kinematics.opw import (
     AnalyticBranches,
+    branch_bits,
     branch_of_solution,
     turn_copies_within_limits,
     wrap_to_pi,
@@ -109,8 +110,10 @@ class URSolver(AnalyticBranches):
         self.lower = np.asarray(lower, dtype=float)
         self.upper = np.asarray(upper, dtype=float)
 
-    def solve(self, T: Array, branch: int, seed: Array | None = None) -> tuple[Array, Array]:
+    def solve(self, T: Array, branch: int | Array, seed: Array | None = None) -> tuple[Array, Array]:
         """One branch of the IK for tool0 poses ``T (N, 4, 4)`` in DH frame 0.
+
+        ``branch``: one for every pose, or one per pose ``(N,)``.
 
         Steps (Andersen 2018, sec. 2-4, written in this DH table's own frame):
 
@@ -128,15 +131,14 @@ class URSolver(AnalyticBranches):
             (metres): ``max(d4 - r5, 0)`` + ``d6 * max(|cos theta5| - 1, 0)`` + how far ``L``
             lies outside ``[| |a2| - |a3| |, |a2| + |a3|]``; 0 where reachable.
         """
-        if not 0 <= branch < 8:
-            raise ValueError(f"branch {branch} out of range; branches are 0..7: {', '.join(self.branches)}")
         p = self.params
         T = np.asarray(T, dtype=float).reshape(-1, 4, 4)
+        bit0, bit1, bit2 = branch_bits(branch, T.shape[0])
         R = T[:, :3, :3]
         pos = T[:, :3, 3]
-        elbow_sign = 1.0 if (branch & 1) == 0 else -1.0
-        shoulder_sign = 1.0 if (branch & 2) == 0 else -1.0
-        wrist_sign = 1.0 if (branch & 4) == 0 else -1.0
+        elbow_sign = np.where(bit0, -1.0, 1.0)
+        shoulder_sign = np.where(bit1, -1.0, 1.0)
+        wrist_sign = np.where(bit2, -1.0, 1.0)
 
         p5 = pos - p.d6 * R[:, :, 2]
         r5 = np.hypot(p5[:, 0], p5[:, 1])

@@ -35,6 +35,7 @@ class IKSolver(Protocol):
     pose is out of reach) and a reach residual ``(N,)``: 0 where reachable, growing with the
     distance (metres) the pose lies beyond reach, so the optimiser has a slope to follow.
     Analytic solvers ignore ``seed``; numerical ones warm-start from it along the sequence.
+    A solver with ``per_row_branches = True`` also takes one branch per pose, ``branch (N,)``.
     """
 
     branches: tuple[str, ...]

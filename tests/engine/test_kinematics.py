@@ -167,6 +167,23 @@ def test_solver_limits_and_branch_range() -> None:
     assert len(set(m.ik.branches)) == 8
 
 
+@pytest.mark.parametrize("robot_id", robot_ids())
+def test_one_branch_per_pose_equals_one_call_per_branch(robot_id: str) -> None:
+    m = load_robot(robot_id)
+    T = m.chain.forward(_random_q(robot_id, n=120, seed=13))
+    per_pose = np.random.default_rng(1).integers(0, 8, size=len(T))
+    q, residual = m.ik.solve(T, per_pose)
+    for b in range(8):
+        rows = per_pose == b
+        qb, rb = m.ik.solve(T[rows], b)
+        np.testing.assert_array_equal(q[rows], qb)
+        np.testing.assert_array_equal(residual[rows], rb)
+    with pytest.raises(ValueError, match="branch 9 out of range"):
+        m.ik.solve(T[:3], np.array([0, 9, 1]))
+    with pytest.raises(ValueError, match="one per pose"):
+        m.ik.solve(T[:3], np.array([0, 1]))
+
+
 @pytest.mark.parametrize("robot_id", ["ur5e", "kuka_kr6_r900"])
 def test_numerical_ik_converges_and_tracks_a_path(robot_id: str) -> None:
     m = load_robot(robot_id)
