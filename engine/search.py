@@ -6,6 +6,7 @@ This is what the CLI and the service's workers call (through :func:`engine.solve
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 
 import numpy as np
 from dataclasses import dataclass, field
@@ -13,7 +14,7 @@ from dataclasses import dataclass, field
 from engine.certify import Certificate, certify
 from engine.objective import evaluate
 from engine.problem import Problem
-from engine.screening import screen_branches
+from engine.screening import DROP_FACTOR, screen_branches
 from engine.sumt import BranchOutcome, ProgressCallback, branch_initial_placements, run_branch
 
 CERTIFY_CANDIDATES = 3
@@ -105,6 +106,24 @@ def _screen_rank(o: BranchOutcome) -> float:
     return float(o.evaluation.total(o.beta)[0])
 
 
+def _refine_choice(
+    screened: list[BranchOutcome], count: int, twin: Callable[[int], int] | None
+) -> list[BranchOutcome]:
+    """The branches to continue after screening: the ``count`` best by screened F among those
+    within ``DROP_FACTOR`` of the best (the others are as hopeless as the branches screening
+    drops), skipping the wrist twin of a branch already chosen (``twin``, where the arm has
+    one: the same f_m everywhere, so refining both spends the second run on the same
+    optimum). Twins fill up when no other viable branch is left."""
+    ranked = sorted(screened, key=_screen_rank)
+    bar = DROP_FACTOR * max(_screen_rank(ranked[0]), 0.0)
+    viable = [o for o in ranked if _screen_rank(o) <= bar]
+    chosen: list[BranchOutcome] = []
+    for o in viable:
+        if len(chosen) < count and (twin is None or all(twin(c.branch) != o.branch for c in chosen)):
+            chosen.append(o)
+    return chosen + [o for o in viable if o not in chosen][: count - len(chosen)]
+
+
 def solve_single(
     problem: Problem,
     deadline: float,
@@ -138,7 +157,7 @@ def solve_single(
     screened = screen_branches(screening, branches, starts,
                                time.monotonic() + 0.25 * (deadline - time.monotonic()),
                                SCREEN_ITERATIONS, REFINE_BRANCHES, report, label)
-    chosen_for_refine = sorted(screened, key=_screen_rank)[:REFINE_BRANCHES]
+    chosen_for_refine = _refine_choice(screened, REFINE_BRANCHES, getattr(robot.ik, "wrist_twin", None))
     # Screening numbers are of the coarse path; report every branch on the whole path.
     whole = evaluate(problem, np.stack([o.X for o in screened]), np.asarray(branches))
     by_branch = {}

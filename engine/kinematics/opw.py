@@ -329,6 +329,13 @@ class OPWSolver(AnalyticBranches):
         q = np.atleast_2d(np.asarray(q, dtype=float))
         return branch_of_solution(self, opw_forward(self.params, q), q)
 
+    @staticmethod
+    def wrist_twin(branch: int) -> int:
+        """The branch with the other wrist (bit 2): at every placement it reaches the same poses
+        with the same arm (joints 1-3) and theta4 + pi, -theta5, theta6 - pi, so the same
+        |det J| and f_m (eq. 10); only the wrist's joint limits and collisions can differ."""
+        return branch ^ 4
+
     def det_jacobian(self, q: Array) -> Array:
         """det J of tool0 (eq. 9, base frame) for controller joints ``q (..., 6)``, in closed form.
 

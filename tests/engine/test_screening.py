@@ -9,10 +9,12 @@ import numpy as np
 import pytest
 
 from engine import solve
-from engine.objective import evaluate
+from engine.kinematics.opw import OPWSolver
+from engine.objective import Evaluation, evaluate
 from engine.problem import Problem, build_problem
 from engine.screening import screen_branches
-from engine.sumt import branch_initial_placements
+from engine.search import _refine_choice
+from engine.sumt import BranchOutcome, branch_initial_placements
 from schemas.job import parse_job
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -108,3 +110,26 @@ def test_screening_stops_at_the_deadline(bounded: Problem) -> None:
     out = screen_branches(coarse, branches, starts, time.monotonic() - 1.0, 8, keep=2)
     assert all(o.timed_out and o.message == "time limit reached" for o in out)
     np.testing.assert_array_equal(np.stack([o.X for o in out]), starts)
+
+
+def _screened(branch: int, F: float) -> BranchOutcome:
+    ev = Evaluation(q=np.zeros((1, 2, 6)), reachable=np.ones((1, 2), bool),
+                    residual=np.zeros((1, 2)), det_j=np.ones((1, 2)),
+                    joint_violation=np.zeros((1, 2)), clearance=None, f_m=np.array([F]),
+                    f_j=np.zeros(1), f_ca=np.zeros(1), f_u=np.zeros(1), f_reach=np.zeros(1))
+    return BranchOutcome(branch, np.zeros(6), ev, 1.0, 1, 8, 40, True)
+
+
+def test_refine_skips_wrist_twins_and_hopeless_branches() -> None:
+    twin = OPWSolver.wrist_twin
+    screened = [_screened(b, F) for b, F in
+                [(0, 152.0), (1, 151.0), (2, 9e5), (4, 157.0), (5, 151.2), (6, 2e4)]]
+    # 1 and 5 are twins (the same f_m everywhere): the second run goes to the next arm, 0.
+    assert [o.branch for o in _refine_choice(screened, 2, twin)] == [1, 0]
+    # Without twins (UR, URDF arms) the two best are refined.
+    assert [o.branch for o in _refine_choice(screened, 2, None)] == [1, 5]
+    # Branches over DROP_FACTOR x the best are not refined; a twin fills in when nothing
+    # else is left.
+    alone = [_screened(4, 32.0), _screened(0, 33.0), _screened(2, 1945.0), _screened(6, 2004.0)]
+    assert [o.branch for o in _refine_choice(alone, 2, twin)] == [4, 0]
+    assert [o.branch for o in _refine_choice(alone[:1] + alone[2:], 2, twin)] == [4]
