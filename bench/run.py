@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import argparse
 import datetime as dt
+import math
 import os
 import platform
 import statistics
@@ -84,9 +85,11 @@ class JobFigures:
     feasible: bool
     best_known: float | None
     seed_f_m: list[float]
+    seed_times: list[float]
     de_budget_s: float
     de_time_to_match_s: float | None
     de_time_to_loose_s: float | None
+    de_seed_times: list[float]
     de_branch: int
     de_F: float
     de_f_m: float
@@ -216,17 +219,27 @@ def evaluation_cost(problem: Problem, X: np.ndarray, branch: int, repeats: int =
     return statistics.median(times) / (COST_BATCH * len(problem.samples)) * 1e6
 
 
-def seed_objectives(problem: Problem, seeds: int) -> list[float]:
-    """f_m of the engine's answer for seeds 0 .. seeds-1 (inf where it is not feasible)."""
-    out = []
+def seed_objectives(problem: Problem, seeds: int) -> tuple[list[float], list[float]]:
+    """f_m of the engine's answer (inf where it is not feasible) and its wall time, for seeds
+    0 .. seeds-1."""
+    f_m, times = [], []
     for seed in range(seeds):
+        t = time.perf_counter()
         sol = solve(replace(problem, settings=replace(problem.settings, seed=seed)))
-        out.append(sol.best.objective if sol.feasible else float("inf"))
-    return out
+        times.append(time.perf_counter() - t)
+        f_m.append(sol.best.objective if sol.feasible else float("inf"))
+    return f_m, times
+
+
+def median_time(times: list[float | None]) -> float | None:
+    """Median of times-to-match, a run that never matched counting as infinitely long (None
+    when the median itself did not match)."""
+    m = statistics.median([math.inf if t is None else t for t in times])
+    return None if math.isinf(m) else m
 
 
 def bench_job(name: str, repeats: int, de_factor: float, de_cap: float, best: dict,
-              seeds: int = 5) -> JobFigures:
+              seeds: int = 5, de_seeds: int = 3) -> JobFigures:
     """All figures of one job."""
     job = load_job(name)
     problem = build_problem(job)
@@ -239,19 +252,25 @@ def bench_job(name: str, repeats: int, de_factor: float, de_cap: float, best: di
           f"f_m {o.objective:.5g}, branch {o.branch}, feasible {sol.feasible}; "
           f"baselines {budget:.1f} s each", flush=True)
     tight, loose = o.objective * (1 + MATCH_TOLERANCE), o.objective * (1 + LOOSE_TOLERANCE)
-    de = run_de(problem, o.beta, (tight, loose), budget, seed=0)
+    # DE is seeded: its time to the target varies by a factor 2 between seeds, so the median
+    # over de_seeds runs is reported (figures of its best point: the seed-0 run).
+    runs = [run_de(problem, o.beta, (tight, loose), budget, seed=k) for k in range(de_seeds)]
+    de = runs[0]
     rs = run_random(problem, o.beta, engine_s, budget, seed=0)
     us = evaluation_cost(problem, o.X, o.branch)
     us_nc = evaluation_cost(replace(problem, scene=None), o.X, o.branch)
     bk = best.get(name, {}).get("objective")
-    seed_f_m = seed_objectives(problem, seeds)
+    seed_f_m, seed_times = seed_objectives(problem, seeds)
     return JobFigures(
         name=name, robot=job.robot.id or "urdf", frames=len(problem.frames),
         samples=len(problem.samples), collision=problem.scene is not None,
         constraints=describe_constraints(problem), engine_s=engine_s, engine_times=times,
         engine_f_m=o.objective, engine_F=F_engine, branch=o.branch, beta=o.beta,
-        feasible=sol.feasible, best_known=bk, seed_f_m=seed_f_m, de_budget_s=budget,
-        de_time_to_match_s=de.time_to.get(tight), de_time_to_loose_s=de.time_to.get(loose),
+        feasible=sol.feasible, best_known=bk, seed_f_m=seed_f_m, seed_times=seed_times,
+        de_budget_s=budget,
+        de_time_to_match_s=median_time([r.time_to.get(tight) for r in runs]),
+        de_time_to_loose_s=median_time([r.time_to.get(loose) for r in runs]),
+        de_seed_times=[r.time_to.get(tight, math.inf) for r in runs],
         de_branch=de.best_branch, de_F=de.best_F, de_f_m=de.best_f_m,
         de_penalty=de.best_penalty, de_evaluations=de.evaluations,
         engine_evaluations=int(sol.timings["evaluations"]),
@@ -267,7 +286,8 @@ def fmt(x: float | None, spec: str = ".4g", missing: str = "-") -> str:
     return format(x, spec)
 
 
-HEADER = ("job", "robot", "frames", "coll", "constraints", "engine s", "engine f_m",
+HEADER = ("job", "robot", "frames", "coll", "constraints", "engine s", "engine s (seeds)",
+          "engine f_m",
           "best-known f_m", "gap %", "worst gap % (seeds)", "DE t-match s", "DE/engine", "DE/engine at 1 %",
           "DE final F",
           "RS F @engine t", "RS F @DE t", "us/sample", "us/sample no coll", "feasible")
@@ -284,8 +304,9 @@ def row(f: JobFigures) -> list[str]:
     else:
         loose = f"{f.loose_ratio:.1f}"
     de_final = fmt(f.de_F) + ("" if f.de_penalty == 0 else " (pen)")
+    seeds_s = statistics.median(f.seed_times) if f.seed_times else math.nan
     return [f.name, f.robot, str(f.frames), "on" if f.collision else "off", f.constraints,
-            f"{f.engine_s:.2f}", fmt(f.engine_f_m), fmt(f.best_known), fmt(f.gap_pct, "+.2f"),
+            f"{f.engine_s:.3f}", fmt(seeds_s, ".3f"), fmt(f.engine_f_m), fmt(f.best_known), fmt(f.gap_pct, "+.2f"),
             "a seed infeasible" if f.worst_seed_gap_pct == float("inf")
             else fmt(f.worst_seed_gap_pct, "+.2f"),
             de_t, ratio, loose, de_final, fmt(f.rs_F_engine_budget), fmt(f.rs_F_de_budget),
@@ -337,20 +358,24 @@ def write_results(figs: list[JobFigures], args: argparse.Namespace, total_s: flo
 
 Columns:
 
-- **engine s**: median wall time of `engine.solve(problem)` (all branches, certificate
-  included; problem building excluded); **engine f_m**: f_m of eq. 10 at the chosen placement.
+- **engine s**: median wall time of `engine.solve(problem)` over {args.repeats} runs at seed 0
+  (all branches, certificate included; problem building excluded); **engine s (seeds)**: the
+  median of the solves at seeds 0 to {args.seeds - 1} (the same job drawn with other
+  seeds); **engine f_m**: f_m of eq. 10 at the chosen placement (seed 0).
 - **best-known f_m**: from `bench/best_known.json` (long multi-start run, `bench/best_known.py`);
   **gap %** = (engine - best-known) / best-known. Target: within 1 %. **worst gap % (seeds)**:
   the largest gap over the engine's answers for seeds 0 to {args.seeds - 1} (the same job
   with another seed must not land in a worse optimum).
-- **DE t-match s**: seconds scipy `differential_evolution` (vectorised, `updating='deferred'`,
-  seed 0, default popsize 15 x variables, no polish) needs to first find a placement that meets
+- **DE t-match s**: the median over seeds 0 to {args.de_seeds - 1} of the seconds scipy
+  `differential_evolution` (vectorised, `updating='deferred'`, default popsize 15 x variables,
+  no polish) needs to first find a placement that meets
   every constraint on the samples with f_m <= 1.001 x the engine's f_m ("the same objective", to
   0.1 %), minimising the same `F = f_m + beta P` (engine's final beta) over the free variables
   AND the IK branch (an integer variable: the engine searches every branch, so does DE);
   `> b`: not within its budget b = min({args.de_factor:g} x engine s, {args.de_cap:g} s).
   **DE/engine**: that time / engine s (target >= 10); **at 1 %**: the same ratio for
-  f_m <= 1.01 x the engine's. **DE final F**: its best F at the end of the budget; `(pen)`
+  f_m <= 1.01 x the engine's. **DE final F**: the seed-0 run's best F at the end of the
+  budget; `(pen)`
   means that point still carries a penalty (at a finite beta the exterior penalty lets a
   slightly infeasible point score below the constrained optimum; it does not count as a match).
 - **RS F**: uniform random search in the same box (batches of {RANDOM_BATCH}), best F after the
@@ -373,11 +398,13 @@ small and it closes in quickly.
 Engine details per job (branch, final beta, DE and random-search evaluation counts, DE's f_m and
 penalty at its best point):
 
-| job | samples | branch | beta | engine runs s | engine evals | DE evals | DE branch | DE f_m | DE penalty | RS evals |
-|---|---|---|---|---|---|---|---|---|---|---|
+| job | samples | branch | beta | engine runs s | engine s per seed | engine evals | DE t-match per seed s | DE evals | DE branch | DE f_m | DE penalty | RS evals |
+|---|---|---|---|---|---|---|---|---|---|---|---|---|
 """ + "\n".join(
         f"| {f.name} | {f.samples} | {f.branch} | {f.beta:.3g} | "
-        f"{', '.join(f'{t:.2f}' for t in f.engine_times)} | {f.engine_evaluations} | "
+        f"{', '.join(f'{t:.3f}' for t in f.engine_times)} | "
+        f"{', '.join(f'{t:.3f}' for t in f.seed_times)} | {f.engine_evaluations} | "
+        f"{', '.join(fmt(t, '.2f', '>budget') for t in f.de_seed_times)} | "
         f"{f.de_evaluations} | {f.de_branch} | "
         f"{fmt(f.de_f_m)} | {fmt(f.de_penalty, '.3g')} | {f.rs_evaluations} |" for f in figs
     ) + "\n"
@@ -396,6 +423,8 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--de-cap", type=float, default=60.0, help="cap on that budget, seconds")
     ap.add_argument("--seeds", type=int, default=5,
                     help="engine seeds whose worst gap to the best-known is reported")
+    ap.add_argument("--de-seeds", type=int, default=3,
+                    help="DE runs (seeds 0 ..) whose median time to the target is reported")
     ap.add_argument("--no-write", action="store_true", help="do not write bench/RESULTS.md")
     args = ap.parse_args(argv)
     if args.quick:
@@ -410,7 +439,7 @@ def main(argv: list[str] | None = None) -> None:
     for name in names:
         print(f"{name}:", flush=True)
         figs.append(bench_job(name, args.repeats, args.de_factor, args.de_cap, best,
-                              args.seeds))
+                              args.seeds, args.de_seeds))
         print("  " + " | ".join(f"{h}: {c}" for h, c in zip(HEADER[5:], row(figs[-1])[5:])),
               flush=True)
     total = time.perf_counter() - t0
