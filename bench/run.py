@@ -389,11 +389,14 @@ Columns:
 Targets: engine under 1 s for jobs up to 40 frames with collision; gap within 1 %; DE needs at
 least 10x the engine's time; at most 30 us per sample.
 
-Reading the DE columns: both methods evaluate the same batched objective; the engine needs far
-fewer evaluations (see "engine evals" below) but makes them in small batches (one point and its
+Reading the DE columns: both methods evaluate the same batched objective (DE profits from
+every speed-up of it as much as the engine does). The engine needs far fewer evaluations (see
+"engine evals" below, SUMT runs only; its starts rank about 3000 candidates on a coarse path
+besides), but its refining SUMT runs make them in small batches (one point and its
 finite-difference stencil per call), where numpy's per-call overhead dominates, while DE
-evaluates a whole generation per call. On jobs with 3-4 free variables DE's generations are
-small and it closes in quickly.
+evaluates a whole generation per call. On a job with 3 free variables in a small box
+(abb_rectangle_cell) DE's generations are small and it closes in within a few dozen of them,
+while the engine still screens all eight branches.
 
 Engine details per job (branch, final beta, DE and random-search evaluation counts, DE's f_m and
 penalty at its best point):

@@ -3,7 +3,8 @@
 For one IK branch (a region of joint space bounded by singularities, in which 1/|det J| is
 well behaved) the search
 
-1. picks an initial location (:func:`initial_placements`): the paper's rule puts the joints that
+1. picks an initial location (:func:`branch_initial_placements`, every branch's candidates
+   ranked in shared batches): the paper's rule puts the joints that
    cause no singularity in mid-travel and each singular joint half-way between its singularity
    and its limit, then solves ``[part] = [robot(q0)][tool][point(mid)]^-1`` so the middle of the
    path sits at the tool (sec. 7.2); and
@@ -13,7 +14,9 @@ well behaved) the search
 The inner minimiser is L-BFGS-B, a quasi-Newton method like the paper's Dennis and Schnabel,
 with the user's inequality bounds as box bounds, so they hold exactly at every iterate; eq. 22's
 penalty is still evaluated and stays 0. The gradient is by forward differences, all n+1
-placements of one gradient evaluated in one vectorised batch.
+placements of one gradient evaluated in one vectorised batch. An inner minimisation stops when
+an iteration lowers F by less than ``INNER_FTOL`` relative (1e-6: f_m is then settled to
+about 0.01 %; the bench's gap column shows it).
 """
 
 from __future__ import annotations
@@ -205,10 +208,7 @@ def run_branch(
     deadline: float,
     progress: ProgressCallback | None = None,
     label: str = "",
-    max_stages: int = MAX_STAGES,
-    inner_iterations: int = INNER_ITERATIONS,
     incumbent: float = np.inf,
-    max_calls: int | None = None,
 ) -> BranchOutcome:
     """SUMT (eq. 24) on one IK branch from the placement ``start (6,)``.
 
@@ -220,10 +220,6 @@ def run_branch(
     (on any branch). The exterior penalty function bounds the constrained optimum from below
     (min F_beta <= f*, and it rises with beta), so a stage ending with F above the incumbent
     proves this branch cannot win and the run stops there ("pruned").
-
-    ``max_calls`` caps the objective-and-gradient calls of each inner minimisation (its line
-    searches included): on a branch that cannot reach the path the penalised landscape is
-    rough and a line search can take dozens of calls per iteration.
     """
     variables = problem.variables
     free = variables.free
@@ -258,7 +254,7 @@ def run_branch(
     timed_out = False
     message = ""
     cache: dict[bytes, tuple[float, float, float]] = {}
-    for stage in range(max_stages):
+    for stage in range(MAX_STAGES):
         beta = beta0 * BETA_GROWTH**stage
 
         def fun(zc: Array, beta: float = beta) -> tuple[float, Array]:
@@ -274,13 +270,13 @@ def run_branch(
             history.append(IterationRecord(branch, stage, beta, counter["iterations"],
                                            variables.expand(xk).tolist(), F, fm, pen))
             if progress is not None:
-                progress(label or f"branch {branch}", min(stage / max_stages, 1.0),
+                progress(label or f"branch {branch}", min(stage / MAX_STAGES, 1.0),
                          counter["iterations"], F)
 
         try:
             res = minimize(fun, z, jac=True, method="L-BFGS-B", bounds=bounds, callback=callback,
-                           options={"maxiter": inner_iterations, "ftol": INNER_FTOL, "gtol": 1e-5,
-                                    "maxfun": max_calls or 15000})
+                           options={"maxiter": INNER_ITERATIONS, "ftol": INNER_FTOL,
+                                    "gtol": 1e-5})
             z = np.asarray(res.x)
         except Deadline:
             timed_out = True
@@ -299,7 +295,7 @@ def run_branch(
                        f"{float(ev.total(beta)[0]):.6g} >= best feasible {incumbent:.6g}")
             break
     else:
-        message = f"penalties still {float(ev.penalty[0]):.3g} after {max_stages} stages"
+        message = f"penalties still {float(ev.penalty[0]):.3g} after {MAX_STAGES} stages"
 
     X = variables.expand(best_z)
     ev = evaluate(problem, X[None], branch)
