@@ -108,12 +108,16 @@ def _screen_rank(o: BranchOutcome) -> float:
 
 def _refine_choice(
     screened: list[BranchOutcome], count: int, twin: Callable[[int], int] | None
-) -> list[BranchOutcome]:
-    """The branches to continue after screening: the ``count`` best by screened F among those
-    within ``DROP_FACTOR`` of the best (the others are as hopeless as the branches screening
-    drops), skipping the wrist twin of a branch already chosen (``twin``, where the arm has
-    one: the same f_m everywhere, so refining both spends the second run on the same
-    optimum). Twins fill up when no other viable branch is left."""
+) -> tuple[list[BranchOutcome], list[BranchOutcome]]:
+    """The branches to continue after screening, and those held in reserve.
+
+    Viable branches are those whose screened F is within ``DROP_FACTOR`` of the best (the
+    others are as hopeless as the branches screening drops). The ``count`` best of them are
+    continued, skipping the wrist twin of a branch already chosen (``twin``, where the arm has
+    one: the same f_m everywhere, so a second run on it finds the same optimum, unless the
+    wrist's own limits or collisions hold the first back). Skipped twins are the reserve, best
+    first: the caller runs them only when no continued branch met the constraints.
+    """
     ranked = sorted(screened, key=_screen_rank)
     bar = DROP_FACTOR * max(_screen_rank(ranked[0]), 0.0)
     viable = [o for o in ranked if _screen_rank(o) <= bar]
@@ -121,7 +125,7 @@ def _refine_choice(
     for o in viable:
         if len(chosen) < count and (twin is None or all(twin(c.branch) != o.branch for c in chosen)):
             chosen.append(o)
-    return chosen + [o for o in viable if o not in chosen][: count - len(chosen)]
+    return chosen, [o for o in viable if o not in chosen]
 
 
 def solve_single(
@@ -137,8 +141,8 @@ def solve_single(
     two rounds so the time goes where the optima are: a screening round runs the first SUMT
     stage for a few iterations on every branch, on a coarse version of the path (at most
     ``SCREEN_SEGMENTS`` chords); the full SUMT on the whole path then continues, warm-started,
-    on the ``REFINE_BRANCHES`` branches whose screened objective is best (constraint-satisfying
-    ones first). Branches left after screening keep their screened result and are reported.
+    on the ``REFINE_BRANCHES`` best screened branches of different arm configurations (see
+    :func:`_refine_choice`). Branches left after screening keep their screened result and are reported.
 
     ``progress`` gets one fraction for the whole call, within ``span`` (see
     :class:`PhaseProgress`).
@@ -157,7 +161,7 @@ def solve_single(
     screened = screen_branches(screening, branches, starts,
                                time.monotonic() + 0.25 * (deadline - time.monotonic()),
                                SCREEN_ITERATIONS, REFINE_BRANCHES, report, label)
-    chosen_for_refine = _refine_choice(screened, REFINE_BRANCHES, getattr(robot.ik, "wrist_twin", None))
+    queue, reserve = _refine_choice(screened, REFINE_BRANCHES, getattr(robot.ik, "wrist_twin", None))
     # Screening numbers are of the coarse path; report every branch on the whole path.
     whole = evaluate(problem, np.stack([o.X for o in screened]), np.asarray(branches))
     by_branch = {}
@@ -166,15 +170,22 @@ def solve_single(
         o.penalty_free = bool(o.evaluation.satisfied(problem.safe_distance)[0])
         by_branch[o.branch] = o
     incumbent = min((o.objective for o in screened if o.penalty_free), default=np.inf)
-    for i, o in enumerate(chosen_for_refine):
-        share = (deadline - time.monotonic()) / (len(chosen_for_refine) - i)
+    width = PhaseProgress.REFINE_SHARE / REFINE_BRANCHES
+    refined_any_feasible = False
+    for i in range(REFINE_BRANCHES):
+        if not queue and reserve and not refined_any_feasible:
+            queue.append(reserve.pop(0))  # the wrist twin, when its arm's run found nothing
+        if not queue:
+            break
+        o = queue.pop(0)
+        share = (deadline - time.monotonic()) / (REFINE_BRANCHES - i)
         name = f"{label}branch {o.branch} ({robot.ik.branches[o.branch]})"
-        width = PhaseProgress.REFINE_SHARE / len(chosen_for_refine)
         report.phase(PhaseProgress.SCREEN_SHARE + i * width, width)
         refined = run_branch(problem, o.branch, o.X, time.monotonic() + share, report, name,
                              incumbent=incumbent)
         if refined.penalty_free:
             incumbent = min(incumbent, refined.objective)
+            refined_any_feasible = True
         refined.iterations += o.iterations
         refined.evaluations += o.evaluations
         refined.history = o.history + refined.history

@@ -122,14 +122,20 @@ def _screened(branch: int, F: float) -> BranchOutcome:
 
 def test_refine_skips_wrist_twins_and_hopeless_branches() -> None:
     twin = OPWSolver.wrist_twin
+
+    def branches(outcomes: list[BranchOutcome]) -> list[int]:
+        return [o.branch for o in outcomes]
+
     screened = [_screened(b, F) for b, F in
                 [(0, 152.0), (1, 151.0), (2, 9e5), (4, 157.0), (5, 151.2), (6, 2e4)]]
-    # 1 and 5 are twins (the same f_m everywhere): the second run goes to the next arm, 0.
-    assert [o.branch for o in _refine_choice(screened, 2, twin)] == [1, 0]
-    # Without twins (UR, URDF arms) the two best are refined.
-    assert [o.branch for o in _refine_choice(screened, 2, None)] == [1, 5]
-    # Branches over DROP_FACTOR x the best are not refined; a twin fills in when nothing
-    # else is left.
+    # 1 and 5 are twins (the same f_m everywhere): the second run goes to the next arm, 0;
+    # 5 and 4 wait in reserve. Branches over DROP_FACTOR x the best (2, 6) are not viable.
+    chosen, reserve = _refine_choice(screened, 2, twin)
+    assert (branches(chosen), branches(reserve)) == ([1, 0], [5, 4])
+    # Without twins (UR, URDF arms) the two best are continued.
+    chosen, reserve = _refine_choice(screened, 2, None)
+    assert (branches(chosen), branches(reserve)) == ([1, 5], [0, 4])
+    # One viable arm: its best branch runs, its twin only if that run finds nothing.
     alone = [_screened(4, 32.0), _screened(0, 33.0), _screened(2, 1945.0), _screened(6, 2004.0)]
-    assert [o.branch for o in _refine_choice(alone, 2, twin)] == [4, 0]
-    assert [o.branch for o in _refine_choice(alone[:1] + alone[2:], 2, twin)] == [4]
+    chosen, reserve = _refine_choice(alone, 2, twin)
+    assert (branches(chosen), branches(reserve)) == ([4], [0])
