@@ -42,10 +42,8 @@ MAX_STEP = 0.25
 #: largest component is this (m or rad).
 FIRST_STEP = 0.02
 BACKTRACKS = 4
-#: A branch whose F is this many times the F of the branches kept, after ``DROP_AFTER``
-#: iterations, stops screening.
+#: A branch whose F is this many times the F of the branches kept stops screening.
 DROP_FACTOR = 10.0
-DROP_AFTER = 2
 GTOL = 1e-5
 FTOL = 1e-9
 
@@ -79,10 +77,10 @@ def screen_branches(
 ) -> list[BranchOutcome]:
     """The first SUMT stage on every branch of ``branches`` from ``starts (len(branches), 6)``.
 
-    ``keep`` is how many branches the caller continues: from iteration ``DROP_AFTER`` on, a
-    branch whose penalised objective is more than ``DROP_FACTOR`` times the ``keep``-th best
-    stops (it cannot be among those continued unless it gains that factor in the few
-    iterations left).
+    ``keep`` is how many branches the caller continues: at the start and after every
+    iteration, a branch whose penalised objective is more than ``DROP_FACTOR`` times the
+    ``keep``-th best stops (it cannot be among those continued unless it gains that factor in
+    the few iterations left; its start was already the best of many candidates).
 
     Returns one :class:`BranchOutcome` per branch, in the order given, evaluated on
     ``problem``'s samples (stage 0, at that branch's beta_0). At ``deadline``
@@ -127,6 +125,7 @@ def screen_branches(
         F, G, _ = stencils(state, np.stack([s.z for s in state]))
         for s, f, g in zip(state, F, G):
             s.F, s.g = float(f), g
+        _drop_hopeless(state, keep)
         for it in range(iterations):
             running = [s for s in state if not s.done]
             if not running:
@@ -165,7 +164,7 @@ def screen_branches(
                 s.H = None
                 if s.failures >= 2:
                     s.done = "line search failed"
-            _drop_hopeless(state, keep, it + 1)
+            _drop_hopeless(state, keep)
             if progress is not None:
                 best = min(s.F * s.f_m0 for s in state)
                 progress(f"{label}screening {len(state)} branches", (it + 1) / iterations,
@@ -183,9 +182,9 @@ def screen_branches(
     return out
 
 
-def _drop_hopeless(state: list[_Branch], keep: int, iteration: int) -> None:
+def _drop_hopeless(state: list[_Branch], keep: int) -> None:
     """Stop the branches whose F is over ``DROP_FACTOR`` times the ``keep``-th best F."""
-    if iteration < DROP_AFTER or len(state) <= keep:
+    if len(state) <= keep:
         return
     F = sorted(s.F * s.f_m0 for s in state)
     bar = DROP_FACTOR * F[keep - 1]

@@ -39,7 +39,7 @@ FD_STEP = 1e-6
 #: Joint-space samples drawn per branch for its initial locations (besides the paper's rule).
 INITIAL_SAMPLES = 384
 #: Candidates re-ranked with collision checking, of those ranked without it.
-INITIAL_SHORTLIST = 16
+INITIAL_SHORTLIST = 8
 #: The first ranking round: every candidate on at most this many chords of the path, without
 #: collision; the best ``PRESCREEN_KEEP`` of each branch go on to the full (coarse) path.
 PRESCREEN_SEGMENTS = 2
