@@ -30,6 +30,7 @@ Choices where the paper is loose (written down, as DESIGN.md asks):
 from __future__ import annotations
 
 from dataclasses import dataclass, fields
+from typing import Any
 
 import numpy as np
 
@@ -94,14 +95,15 @@ class Evaluation:
         """F of eq. 24 at penalty weight ``beta``, ``(B,)``."""
         return self.f_m + beta * self.penalty
 
-    def take(self, rows: Array | list[int]) -> Evaluation:
+    def take(self, rows: np.ndarray | list[int]) -> Evaluation:
         """The evaluation of placements ``rows`` of the batch (in that order)."""
         idx = np.asarray(rows, dtype=np.int64)
-        return Evaluation(**{f.name: None if getattr(self, f.name) is None
-                             else getattr(self, f.name)[idx] for f in fields(self)})
+        picked: dict[str, Any] = {f.name: getattr(self, f.name) for f in fields(self)}
+        taken: dict[str, Any] = {k: None if v is None else v[idx] for k, v in picked.items()}
+        return Evaluation(**taken)
 
 
-Branches = int | Array
+Branches = int | np.ndarray
 """One IK branch for every placement of a batch, or one per placement ``(B,)``."""
 
 
@@ -233,6 +235,7 @@ def evaluate(
     clearance = None
     f_ca = np.zeros(B)
     if problem.scene is not None:
+        assert frames is not None
         sd = problem.safe_distance + settings.clearance_margin
         cutoff = None if exact_below is None else (sd + 0.02 if exact_below < 0 else exact_below)
         part_poses = np.broadcast_to(P[:, None], (B, S, 4, 4))

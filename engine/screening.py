@@ -142,7 +142,7 @@ def screen_branches(
                 F_t, G_t, ev_t = stencils(rows, trial)
                 retry = []
                 for j, i in enumerate(pending):
-                    s, d = running[i], directions[i]
+                    s = running[i]
                     step = trial[j] - s.z
                     slope = float(s.g @ step)
                     if np.isfinite(F_t[j]) and F_t[j] <= s.F + ARMIJO_C1 * slope:

@@ -40,7 +40,9 @@ class IKSolver(Protocol):
 
     branches: tuple[str, ...]
 
-    def solve(self, T: Array, branch: int, seed: Array | None = None) -> tuple[Array, Array]: ...
+    def solve(
+        self, T: Array, branch: int | np.ndarray, seed: Array | None = None
+    ) -> tuple[Array, Array]: ...
 
     def all_solutions(self, T: Array) -> Array:
         """Every solution for one pose ``(4, 4)`` within the joint limits, +-2 pi copies included."""

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import time
+from itertools import pairwise
 from pathlib import Path
 
 import numpy as np
@@ -89,7 +90,7 @@ def test_screening_descends_within_bounds_and_drops_hopeless_branches(bounded: P
     for o, X0 in zip(out, starts):
         assert o.stages == 1 and not o.timed_out
         F = [h.objective for h in o.history]
-        assert all(b <= a for a, b in zip(F, F[1:])), (o.branch, F)
+        assert all(b <= a for a, b in pairwise(F)), (o.branch, F)
         assert all(np.all(np.array(h.x) >= lo) and np.all(np.array(h.x) <= hi) for h in o.history)
         start = evaluate(coarse, X0[None], o.branch).total(o.beta)[0]
         assert o.evaluation.total(o.beta)[0] <= start
