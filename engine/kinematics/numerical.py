@@ -23,6 +23,12 @@ from engine.transforms import Array
 
 #: Weight turning a rotation error (rad) into metres for the residual (0.1 m lever arm).
 ROTATION_WEIGHT_M = 0.1
+#: LM stops early when ``STALL_STEPS`` accepted steps in a row each lower the squared error by
+#: less than ``STALL_GAIN`` of it (it has settled on the nearest reachable pose), or when the
+#: damping reaches ``LAMBDA_MAX`` without a step that lowers it.
+STALL_GAIN = 1e-6
+STALL_STEPS = 3
+LAMBDA_MAX = 1e6
 
 
 class NumericalIKSolver:
@@ -84,6 +90,7 @@ class NumericalIKSolver:
         e, current = self._pose_error(q, goal)
         cost = float(e @ e)
         lam = 1e-3
+        stalled = 0
         mid = 0.5 * (self.lower + self.upper)
         eye6 = np.eye(6)
         for _ in range(self.max_iterations):
@@ -104,12 +111,19 @@ class NumericalIKSolver:
             e_new, current_new = self._pose_error(q_new, goal)
             cost_new = float(e_new @ e_new)
             if cost_new < cost or self.n > 6:
+                # An out-of-reach pose converges to the nearest reachable one at a positive
+                # cost; once steps stop gaining, more of them only cost time.
+                stalled = stalled + 1 if cost - cost_new < STALL_GAIN * cost else 0
                 q, e, current, cost = q_new, e_new, current_new, cost_new
                 lam = max(lam / 3.0, 1e-12)
+                if stalled >= STALL_STEPS:
+                    break
             else:
                 # Restore data for the kept q (the rejected trial overwrote it).
                 self._pose_error(q, goal)
-                lam = min(lam * 4.0, 1e6)
+                if lam >= LAMBDA_MAX:  # no step size lowers the error: a local minimum
+                    break
+                lam = min(lam * 4.0, LAMBDA_MAX)
         dp = float(np.linalg.norm(goal.translation - current.translation))
         dr = float(np.linalg.norm(e[3:]))
         if dp < self.tol and dr < self.tol:

@@ -85,6 +85,33 @@ def test_urdf_numerical_ik_solves_catalog_poses() -> None:
     assert dp.max() < 1e-10 and dr.max() < 1e-10
 
 
+def test_out_of_reach_pose_stops_early_at_the_nearest_reachable_pose(monkeypatch) -> None:
+    """LM on a pose 0.5 m beyond reach settles on the nearest reachable pose; it stops once
+    its steps stop gaining instead of running all its iterations."""
+    import engine.kinematics.numerical as numerical
+
+    robot = load_urdf_robot(ur5_urdf())
+    target = np.eye(4)
+    target[:3, 3] = [1.4, 0.2, 0.5]  # the UR5 reaches about 0.85 m
+    calls = {"n": 0}
+    real = numerical.NumericalIKSolver._pose_error
+
+    def counted(self, q, goal):
+        calls["n"] += 1
+        return real(self, q, goal)
+
+    monkeypatch.setattr(numerical.NumericalIKSolver, "_pose_error", counted)
+    q, residual, ok = robot.ik.solve_one(target, robot.ik.seeds[0])
+    early_calls = calls["n"]
+    monkeypatch.setattr(numerical, "STALL_STEPS", 10**9)
+    monkeypatch.setattr(numerical, "LAMBDA_MAX", np.inf)
+    calls["n"] = 0
+    _, full_residual, _ = robot.ik.solve_one(target, robot.ik.seeds[0])
+    assert not ok and residual > 0.4
+    assert residual == pytest.approx(full_residual, rel=1e-3)
+    assert early_calls < calls["n"] / 2
+
+
 def test_continuous_joint_gets_two_pi_limits() -> None:
     robot = load_urdf_robot(ur5_urdf(joint_type="continuous"))
     assert robot.lower[1] == pytest.approx(-2 * np.pi) and robot.upper[1] == pytest.approx(2 * np.pi)
