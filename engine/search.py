@@ -115,8 +115,9 @@ def _refine_choice(
     others are as hopeless as the branches screening drops). The ``count`` best of them are
     continued, skipping the wrist twin of a branch already chosen (``twin``, where the arm has
     one: the same f_m everywhere, so a second run on it finds the same optimum, unless the
-    wrist's own limits or collisions hold the first back). Skipped twins are the reserve, best
-    first: the caller runs them only when no continued branch met the constraints.
+    wrist's own limits or collisions hold the first back). The other viable branches, skipped
+    twins included, are the reserve, best first: the caller runs one when fewer than ``count``
+    branches were chosen and none of their runs met the constraints.
     """
     ranked = sorted(screened, key=_screen_rank)
     bar = DROP_FACTOR * max(_screen_rank(ranked[0]), 0.0)
@@ -142,7 +143,8 @@ def solve_single(
     stage for a few iterations on every branch, on a coarse version of the path (at most
     ``SCREEN_SEGMENTS`` chords); the full SUMT on the whole path then continues, warm-started,
     on the ``REFINE_BRANCHES`` best screened branches of different arm configurations (see
-    :func:`_refine_choice`). Branches left after screening keep their screened result and are reported.
+    :func:`_refine_choice`). Branches left after screening keep their screened result and are
+    reported.
 
     ``progress`` gets one fraction for the whole call, within ``span`` (see
     :class:`PhaseProgress`).
