@@ -28,7 +28,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 from scipy.optimize import minimize
 
-from engine.objective import Evaluation, evaluate, signed_manipulability
+from engine.objective import Evaluation, evaluate, signed_manipulability, solve_branches
 from engine.problem import Problem
 from engine.transforms import Array, inverse, matrix_to_placement
 
@@ -145,7 +145,7 @@ def branch_initial_placements(
     makes the start land in the best one's basin across seeds (measured on the six bench jobs,
     seeds 0-9: 48 samples left gaps up to 16 % to the best known, 384 samples at most 1 %).
     """
-    candidates = [_candidates(problem, b, samples) for b in branches]
+    candidates = _candidates(problem, branches, samples)
     bare = replace(problem, scene=None)
     rounds = [(bare.coarse(PRESCREEN_SEGMENTS), PRESCREEN_KEEP)]
     if problem.scene is not None:
@@ -159,27 +159,41 @@ def branch_initial_placements(
     return [X for X, _ in candidates]
 
 
-def _candidates(problem: Problem, branch: int, samples: int) -> tuple[Array, Array]:
-    """Placements ``(C, 6)`` from the paper's and ``samples`` random joint vectors posed on
-    ``branch``, and |det J| at each candidate's pose ``(C,)``."""
+def _candidates(
+    problem: Problem, branches: tuple[int, ...], samples: int
+) -> list[tuple[Array, Array]]:
+    """For each branch: placements ``(C, 6)`` from the paper's and ``samples`` random joint
+    vectors posed on it, and |det J| at each candidate's pose ``(C,)``.
+
+    Each branch draws its own vectors (seeded by the solve's seed and the branch); forward and
+    inverse kinematics run for all branches in one batch.
+    """
     robot = problem.robot
-    rng = np.random.default_rng(problem.settings.seed + 7919 * branch)
     paper = np.array(paper_initial_joints(problem))
     lo = np.maximum(robot.lower, -np.pi)
     hi = np.minimum(robot.upper, np.pi)
-    sampled = rng.uniform(lo, hi, size=(samples, robot.n_joints))
-    q_all = np.concatenate([paper, sampled])
+    q_all = np.concatenate([
+        np.concatenate([paper, np.random.default_rng(problem.settings.seed + 7919 * b)
+                        .uniform(lo, hi, size=(samples, robot.n_joints))])
+        for b in branches
+    ])
+    per = len(paper) + samples
     T = robot.chain.forward(q_all)
-    q_b, _ = robot.ik.solve(T, branch)
-    ok = np.all(np.isfinite(q_b), axis=-1)
-    if not np.any(ok):  # the branch is empty for every candidate: start from the raw samples
-        q_b, ok = q_all, np.ones(len(q_all), bool)
-    q_b, T = q_b[ok], T[ok]
-    measure = np.abs(signed_manipulability(problem, q_b))
+    which = np.repeat(np.asarray(branches), per)
+    q_b, _ = solve_branches(problem, T[:, None], which)
+    q_b = q_b[:, 0]
     point = problem.frames[len(problem.frames) // 2]
     # [part] = [robot][tool][point(mid)]^-1, eq. 1 solved for the part.
-    part = T @ problem.tcp @ inverse(point)
-    return problem.variables.clip(matrix_to_placement(part)), measure
+    X_all = problem.variables.clip(matrix_to_placement(T @ problem.tcp @ inverse(point)))
+    out = []
+    for i in range(len(branches)):
+        rows = slice(i * per, (i + 1) * per)
+        q, X = q_b[rows], X_all[rows]
+        ok = np.all(np.isfinite(q), axis=-1)
+        if not np.any(ok):  # the branch is empty for every candidate: start from the raw samples
+            q, ok = q_all[rows], np.ones(per, bool)
+        out.append((X[ok], np.abs(signed_manipulability(problem, q[ok]))))
+    return out
 
 
 def _ranked(
