@@ -36,6 +36,20 @@ def fill_gaps(q: Array, valid: Array) -> Array:
     return out
 
 
+def unwrap(q: Array) -> Array:
+    """``q (..., S, n)`` unwrapped along S: a step between neighbours loses its whole turns, so
+    it lies within [-pi, pi] (np.unwrap's result but for exact ties, at a fraction of its
+    cost on small arrays)."""
+    q = np.asarray(q, dtype=float)
+    if q.shape[-2] < 2:
+        return q.copy()
+    turns = np.rint(np.diff(q, axis=-2) * (0.5 / np.pi))
+    np.nan_to_num(turns, copy=False, nan=0.0)  # a NaN sample does not shift those after it
+    out = q.copy()
+    out[..., 1:, :] -= (2.0 * np.pi) * np.cumsum(turns, axis=-2)
+    return out
+
+
 def fit_turns(q: Array, lower: Array, upper: Array) -> Array:
     """Unwrap ``q (..., S, n)`` along S and shift each joint by 2 pi k to fit ``[lower, upper]``.
 
@@ -44,7 +58,7 @@ def fit_turns(q: Array, lower: Array, upper: Array) -> Array:
     k puts the whole trajectory inside the limits (its minimum and maximum tell), the violation
     is zero and only the centring decides; the violation sums are computed for the others only.
     """
-    qu = np.unwrap(q, axis=-2)
+    qu = unwrap(q)
     lower = np.asarray(lower, dtype=float)
     upper = np.asarray(upper, dtype=float)
     shift = 2.0 * np.pi * _TURNS  # (5,)

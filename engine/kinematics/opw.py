@@ -44,9 +44,13 @@ OPW_BRANCHES: tuple[str, ...] = tuple(
 
 
 def wrap_to_pi(q: Array) -> Array:
-    """Angles wrapped to (-pi, pi] (NaN stays NaN)."""
-    w = np.mod(q + np.pi, TWO_PI) - np.pi
-    # np.mod maps +pi to -pi; the contract is the half-open interval (-pi, pi].
+    """Angles wrapped to (-pi, pi] (NaN stays NaN).
+
+    Subtracting the nearest whole turn costs a fraction of np.mod on float arrays; the two
+    ``where`` keep the half-open interval at rounding ties.
+    """
+    w = q - TWO_PI * np.rint(q * (1.0 / TWO_PI))
+    w = np.where(w > np.pi, w - TWO_PI, w)
     return np.where(w <= -np.pi, w + TWO_PI, w)
 
 

@@ -224,3 +224,19 @@ def test_numerical_ik_seven_joints() -> None:
     assert residual[0] == 0.0
     dp, dr = pose_error(chain.forward(q), T[None])
     assert dp.max() < 1e-10 and dr.max() < 1e-10
+
+
+def test_wrap_and_unwrap_keep_their_contracts() -> None:
+    from engine.joint_space import unwrap
+
+    rng = np.random.default_rng(2)
+    q = np.concatenate([rng.uniform(-20.0, 20.0, 20000), np.pi * np.arange(-5, 6)])
+    w = wrap_to_pi(q)
+    assert np.all((w > -np.pi) & (w <= np.pi))
+    assert np.max(np.abs(np.cos(w) - np.cos(q))) < 1e-12 and np.max(np.abs(np.sin(w) - np.sin(q))) < 1e-12
+    assert np.isnan(wrap_to_pi(np.array([np.nan]))[0])
+    path = np.cumsum(rng.normal(scale=0.8, size=(50, 40, 6)), axis=1)
+    np.testing.assert_allclose(unwrap(wrap_to_pi(path)), np.unwrap(wrap_to_pi(path), axis=-2), atol=1e-12)
+    # A NaN sample (out of reach) does not spoil the samples after it.
+    gap = np.array([[3.0], [np.nan], [-3.0], [3.1]])[None]
+    assert np.isfinite(unwrap(gap)[0, 2:, 0]).all()
