@@ -296,6 +296,17 @@ def _random_scene(part: PartGeometry) -> CollisionScene:
     return CollisionScene(shapes, [[0, 2], [0, 3], [1, 3]], part, env)
 
 
+def _random_arm_frames(rng: np.random.Generator, n: int, spread: float) -> tuple[np.ndarray, np.ndarray]:
+    """Frames ``(n, 3, 4, 4)`` of :func:`_random_scene`'s two links (link 1 at a random pose
+    within ``spread``, link 2 turned anyhow at its end) and random part poses ``(n, 4, 4)``."""
+    F = np.tile(np.eye(4), (n, 3, 1, 1))
+    F[:, 1] = random_poses(rng, n, spread)
+    F[:, 2] = F[:, 1] @ homogeneous(
+        rpy_to_matrix(*rng.uniform(-np.pi, np.pi, (3, n))), np.tile([0.3, 0, 0], (n, 1))
+    )
+    return F, random_poses(rng, n, 0.3)
+
+
 @pytest.mark.parametrize("part_kind", ["box", "torus", "l"])
 def test_prefilter_never_changes_distances_below_exact_below(part_kind):
     part = {
@@ -304,14 +315,7 @@ def test_prefilter_never_changes_distances_below_exact_below(part_kind):
         "l": lambda: PartGeometry.from_mesh(l_mesh()),
     }[part_kind]()
     scene = _random_scene(part)
-    rng = np.random.default_rng(4)
-    n = 150
-    F = np.tile(np.eye(4), (n, 3, 1, 1))
-    F[:, 1] = random_poses(rng, n, 0.35)
-    F[:, 2] = F[:, 1] @ homogeneous(
-        rpy_to_matrix(*rng.uniform(-np.pi, np.pi, (3, n))), np.tile([0.3, 0, 0], (n, 1))
-    )
-    poses = random_poses(rng, n, 0.3)
+    F, poses = _random_arm_frames(np.random.default_rng(4), 150, 0.35)
     exact = scene.distances(F, poses, exact_below=None)
     fast = scene.distances(F, poses, exact_below=0.05)
     assert fast.threshold == 0.05
@@ -336,14 +340,7 @@ def test_prefilter_never_changes_distances_below_exact_below(part_kind):
 def test_nearest_gives_the_exact_minimum_and_closest_pair_everywhere(part_kind):
     part = PartGeometry.from_box([0.3, 0.2, 0.1]) if part_kind == "box" else PartGeometry.from_mesh(l_mesh())
     scene = _random_scene(part)
-    rng = np.random.default_rng(9)
-    n = 200
-    F = np.tile(np.eye(4), (n, 3, 1, 1))
-    F[:, 1] = random_poses(rng, n, 0.6)
-    F[:, 2] = F[:, 1] @ homogeneous(
-        rpy_to_matrix(*rng.uniform(-np.pi, np.pi, (3, n))), np.tile([0.3, 0, 0], (n, 1))
-    )
-    poses = random_poses(rng, n, 0.3)
+    F, poses = _random_arm_frames(np.random.default_rng(9), 200, 0.6)
     exact = scene.distances(F, poses, exact_below=None)
     near = scene.nearest(F, poses, exact_below=0.05)
     far = exact.minimum >= 0.05
