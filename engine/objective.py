@@ -110,12 +110,16 @@ Branches = int | np.ndarray
 def solve_branches(problem: Problem, T: Array, branch: Branches) -> tuple[Array, Array]:
     """IK of flange poses ``T (B, S, 4, 4)`` on ``branch``: ``q (B, S, n)``, ``residual (B, S)``.
 
-    With one branch per placement, a closed-form solver takes them all in one call; for others
-    the rows of each branch go to the solver together, in their order (a numerical solver
-    warm-starts along them).
+    A solver with ``solve_paths`` (numerical IK) solves every placement's path at once, each
+    warm-started along its own samples. With one branch per placement, a closed-form solver
+    takes them all in one call; for others the rows of each branch go to the solver together,
+    in their order.
     """
     robot = problem.robot
     B, S = T.shape[:2]
+    solve_paths = getattr(robot.ik, "solve_paths", None)
+    if solve_paths is not None:  # numerical IK: every placement's path in one LM batch
+        return solve_paths(T, branch)
     flat = T.reshape(B * S, 4, 4)
     if np.ndim(branch) == 0:
         q, residual = robot.ik.solve(flat, int(branch))

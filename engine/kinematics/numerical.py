@@ -11,6 +11,10 @@ towards mid-range: ``dq += (I - J^+ J) k (q_mid - q)``.
 
 Poses are solved in the given order, each warm-started from the previous solution (a path is
 smooth), the first from ``seed`` or from the branch's seed configuration.
+
+The optimiser evaluates many placements at once; :meth:`NumericalIKSolver.solve_paths` runs LM
+on all their paths together (numpy, pose k of every path in one batch), so a custom arm pays
+numpy's per-call cost once per pose index instead of pinocchio's per pose and iteration.
 """
 
 from __future__ import annotations
@@ -18,8 +22,9 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 
+from engine.kinematics.chain import SerialChain
 from engine.kinematics.opw import unique_rows
-from engine.transforms import Array
+from engine.transforms import Array, matrix_to_axis_angle
 
 #: Weight turning a rotation error (rad) into metres for the residual (0.1 m lever arm).
 ROTATION_WEIGHT_M = 0.1
@@ -29,6 +34,25 @@ ROTATION_WEIGHT_M = 0.1
 STALL_GAIN = 1e-6
 STALL_STEPS = 3
 LAMBDA_MAX = 1e6
+#: :meth:`NumericalIKSolver.solve_paths` batches LM over paths from this many paths on.
+BATCH_MIN_PATHS = 16
+
+
+def rotation_vector(R: Array) -> Array:
+    """log of rotations ``R (B, 3, 3)`` as axis * angle ``(B, 3)``, accurate down to tiny angles
+    (where an axis read from the antisymmetric part alone would lose its direction)."""
+    w = 0.5 * np.stack([R[:, 2, 1] - R[:, 1, 2], R[:, 0, 2] - R[:, 2, 0], R[:, 1, 0] - R[:, 0, 1]],
+                       axis=-1)  # sin(angle) * axis
+    sin = np.linalg.norm(w, axis=-1)
+    cos = 0.5 * (np.trace(R, axis1=-2, axis2=-1) - 1.0)
+    angle = np.arctan2(sin, cos)
+    scale = np.where(sin > 1e-12, angle / np.maximum(sin, 1e-300), 1.0)
+    out = w * scale[:, None]
+    near_pi = cos < -0.99  # the antisymmetric part vanishes at pi: take the axis from R + I
+    if np.any(near_pi):
+        axis, ang = matrix_to_axis_angle(R[near_pi])
+        out[near_pi] = axis * ang[:, None]
+    return out
 
 
 class NumericalIKSolver:
@@ -43,6 +67,8 @@ class NumericalIKSolver:
         tip_frame: the flange frame (``"tool0"``).
         max_iterations: LM iterations per pose.
         tol: convergence on position (m) and rotation (rad).
+        chain: the same arm as a :class:`SerialChain` (numpy FK and Jacobian); with it,
+            :meth:`solve_paths` runs LM on many paths at once.
     """
 
     def __init__(
@@ -51,6 +77,7 @@ class NumericalIKSolver:
         tip_frame: str = "tool0",
         max_iterations: int = 200,
         tol: float = 1e-10,
+        chain: SerialChain | None = None,
     ) -> None:
         if not model.existFrame(tip_frame):
             names = [f.name for f in model.frames]
@@ -65,6 +92,7 @@ class NumericalIKSolver:
         self.tol = tol
         self.seeds = self._branch_seeds()
         self.branches = tuple(f"seed={i}" for i in range(len(self.seeds)))
+        self.chain = chain
 
     def _branch_seeds(self) -> Array:
         mid = 0.5 * (self.lower + self.upper)
@@ -153,6 +181,98 @@ class NumericalIKSolver:
             else:
                 start = self.seeds[branch] if seed is None else np.asarray(seed, dtype=float)
         return q_out, residual
+
+    def solve_paths(self, T: Array, branch: int | Array) -> tuple[Array, Array]:
+        """:meth:`solve` on each of the paths ``T (B, S, 4, 4)``, all paths at once.
+
+        Path b starts from the seed of its branch (``branch``: one for all, or ``(B,)``) and
+        each pose warm-starts from that path's previous solution (from the seed again after a
+        pose that did not converge), as :meth:`solve` does for one path. The S poses are taken
+        in turn; each turn is one LM run on B poses, vectorised with the numpy chain: the
+        error is ``(R^T (p* - p), log(R^T R*))`` in the tool frame against the tool-frame
+        Jacobian, with the damping, acceptance, clamping and stopping rules of
+        :meth:`solve_one`. Without a chain, or for fewer than ``BATCH_MIN_PATHS`` paths (where
+        pinocchio pose by pose is faster than numpy's per-call cost), the paths are solved one
+        by one.
+
+        Returns ``q (B, S, n)`` (NaN where LM did not converge) and the residual ``(B, S)``.
+        """
+        T = np.asarray(T, dtype=float)
+        B, S = T.shape[:2]
+        which = np.broadcast_to(np.asarray(branch, dtype=np.int64), (B,))
+        if np.any((which < 0) | (which >= len(self.seeds))):
+            raise ValueError(f"branch out of range; branches are 0..{len(self.seeds) - 1}")
+        if self.chain is None or B < BATCH_MIN_PATHS:
+            out = [self.solve(T[b], int(which[b])) for b in range(B)]
+            return np.stack([q for q, _ in out]), np.stack([r for _, r in out])
+        q_out = np.full((B, S, self.n), np.nan)
+        residual = np.zeros((B, S))
+        seed = self.seeds[which]
+        start = seed.copy()
+        for k in range(S):
+            q, res, ok = self._lm_batch(T[:, k], start)
+            q_out[ok, k] = q[ok]
+            residual[:, k] = res
+            start = np.where(ok[:, None], q, seed)
+        return q_out, residual
+
+    def _errors(self, q: Array, goal: Array) -> tuple[Array, Array]:
+        """Tool-frame pose errors ``(B, 6)`` of joints ``q (B, n)`` against ``goal (B, 4, 4)``
+        and the tool-frame Jacobians ``(B, 6, n)``."""
+        assert self.chain is not None
+        F = self.chain.frames(q)
+        tool = F[:, -1]
+        R = tool[:, :3, :3]
+        Rt = np.swapaxes(R, -1, -2)
+        dp = np.einsum("bij,bj->bi", Rt, goal[:, :3, 3] - tool[:, :3, 3])
+        J = self.chain.jacobian(q, F)
+        J_local = np.concatenate([Rt @ J[:, :3], Rt @ J[:, 3:]], axis=1)
+        return np.concatenate([dp, rotation_vector(Rt @ goal[:, :3, :3])], axis=1), J_local
+
+    def _lm_batch(self, goal: Array, q0: Array) -> tuple[Array, Array, Array]:
+        """LM from ``q0 (B, n)`` to tool0 poses ``goal (B, 4, 4)``: q, residual, converged."""
+        B, n = q0.shape
+        q = np.clip(q0, self.lower, self.upper)
+        e, J = self._errors(q, goal)
+        cost = np.einsum("bi,bi->b", e, e)
+        lam = np.full(B, 1e-3)
+        stalled = np.zeros(B, dtype=int)
+        running = np.ones(B, dtype=bool)
+        converged = np.zeros(B, dtype=bool)
+        mid = 0.5 * (self.lower + self.upper)
+        eye6 = np.eye(6)
+        for _ in range(self.max_iterations):
+            done = (np.linalg.norm(e[:, :3], axis=1) < self.tol) & (np.linalg.norm(e[:, 3:], axis=1) < self.tol)
+            converged |= done & running
+            running &= ~done
+            idx = np.flatnonzero(running)
+            if idx.size == 0:
+                break
+            Ji, ei = J[idx], e[idx]
+            A = Ji @ np.swapaxes(Ji, -1, -2) + (lam[idx] * (1.0 + cost[idx]))[:, None, None] * eye6
+            dq = np.einsum("bji,bj->bi", Ji, np.linalg.solve(A, ei[..., None])[..., 0])
+            if n > 6:
+                Jp = np.linalg.pinv(Ji)
+                null = np.eye(n) - Jp @ Ji
+                dq = dq + np.einsum("bij,bj->bi", null, 0.1 * (mid - q[idx]))
+            q_new = np.clip(q[idx] + dq, self.lower, self.upper)
+            e_new, J_new = self._errors(q_new, goal[idx])
+            cost_new = np.einsum("bi,bi->b", e_new, e_new)
+            accept = (cost_new < cost[idx]) | (n > 6)
+            a = idx[accept]
+            gain_small = cost[a] - cost_new[accept] < STALL_GAIN * cost[a]
+            stalled[a] = np.where(gain_small, stalled[a] + 1, 0)
+            q[a], e[a], J[a], cost[a] = q_new[accept], e_new[accept], J_new[accept], cost_new[accept]
+            lam[a] = np.maximum(lam[a] / 3.0, 1e-12)
+            r = idx[~accept]
+            running[r[lam[r] >= LAMBDA_MAX]] = False
+            lam[r] = np.minimum(lam[r] * 4.0, LAMBDA_MAX)
+            running[a[stalled[a] >= STALL_STEPS]] = False
+        dp = np.linalg.norm(e[:, :3], axis=1)
+        dr = np.linalg.norm(e[:, 3:], axis=1)
+        converged |= (dp < self.tol) & (dr < self.tol)
+        residual = np.where(converged, 0.0, dp + ROTATION_WEIGHT_M * dr)
+        return q, residual, converged
 
     def all_solutions(self, T: Array) -> Array:
         """The distinct converged solutions from every seed for one pose ``(4, 4)``, ``(M, n)``."""

@@ -237,7 +237,7 @@ def load_urdf_robot(
         velocity=vel,
         capsules=caps,
         self_pairs=pairs,
-        ik=NumericalIKSolver(pin_model),
+        ik=NumericalIKSolver(pin_model, chain=chain),
         singular_joints={},
         reach=reach,
         vendor="",

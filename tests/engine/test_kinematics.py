@@ -240,3 +240,52 @@ def test_wrap_and_unwrap_keep_their_contracts() -> None:
     # A NaN sample (out of reach) does not spoil the samples after it.
     gap = np.array([[3.0], [np.nan], [-3.0], [3.1]])[None]
     assert np.isfinite(unwrap(gap)[0, 2:, 0]).all()
+
+
+@pytest.mark.parametrize("n_joints", [6, 7])
+def test_numerical_ik_batched_paths_solve_as_well_as_one_path_at_a_time(n_joints: int) -> None:
+    from engine.kinematics.chain import SerialChain
+
+    m = load_robot("ur5e")
+    if n_joints == 7:  # UR5e with an extra roll joint at the flange
+        chain = SerialChain(
+            origins=np.concatenate([m.chain.origins, m.chain.flange[None]]),
+            axes=np.concatenate([m.chain.axes, [[0.0, 0.0, 1.0]]]),
+            flange=np.eye(4),
+        )
+        lower, upper = np.full(7, -2 * np.pi), np.full(7, 2 * np.pi)
+    else:
+        chain, lower, upper = m.chain, m.lower, m.upper
+    ik = NumericalIKSolver(build_pinocchio_model(chain, lower, upper, np.full(n_joints, 3.0)),
+                           chain=chain)
+    rng = np.random.default_rng(0)
+    B, S = 120, 12
+    q0 = rng.uniform(-2.5, 2.5, size=(B, n_joints))
+    steps = rng.choice([-1.0, 1.0], size=(B, 1, n_joints))
+    T = chain.forward(q0[:, None] + np.linspace(0.0, 0.2, S)[None, :, None] * steps)
+    T[:4, 6:, :3, 3] *= 4.0  # four paths leave the reach half-way
+    branches = rng.integers(0, 8, size=B)
+    q, residual = ik.solve_paths(T, branches)
+    ok = np.all(np.isfinite(q), axis=-1)
+    assert not ok[:4, 6:].any() and np.all(residual[:4, 6:] > 0.1)
+    dp, dr = pose_error(chain.forward(np.where(ok[..., None], q, 0.0)), T)
+    assert dp[ok].max() < 1e-9 and dr[ok].max() < 1e-9
+    assert np.all(residual[ok] == 0.0) and np.all(residual[~ok] > 0.0)
+    assert np.all((q[ok] >= lower - 1e-12) & (q[ok] <= upper + 1e-12))
+    # Numerical IK from a seed does not solve every reachable pose; the batched variant takes
+    # other LM steps (another error metric) and so solves partly other poses, but as many.
+    one = np.stack([np.isfinite(ik.solve(T[b], int(branches[b]))[0]).all(axis=-1)
+                    for b in range(B)])
+    assert ok[4:].mean() > 0.7 and ok[4:].mean() >= one[4:].mean() - 0.05
+
+
+def test_rotation_vector_is_accurate_from_tiny_angles_to_pi() -> None:
+    from engine.kinematics.numerical import rotation_vector
+    from engine.transforms import axis_angle_to_matrix
+
+    rng = np.random.default_rng(8)
+    axes = rng.normal(size=(400, 3))
+    axes /= np.linalg.norm(axes, axis=1, keepdims=True)
+    angles = np.concatenate([10.0 ** rng.uniform(-12, -1, 200), rng.uniform(0.1, np.pi - 1e-9, 200)])
+    v = rotation_vector(axis_angle_to_matrix(axes, angles))
+    np.testing.assert_allclose(v, axes * angles[:, None], rtol=1e-7, atol=1e-15)
