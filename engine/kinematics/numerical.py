@@ -35,7 +35,7 @@ STALL_GAIN = 1e-6
 STALL_STEPS = 3
 LAMBDA_MAX = 1e6
 #: :meth:`NumericalIKSolver.solve_paths` batches LM over paths from this many paths on.
-BATCH_MIN_PATHS = 16
+BATCH_MIN_PATHS = 4
 
 
 def rotation_vector(R: Array) -> Array:
