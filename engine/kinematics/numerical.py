@@ -29,8 +29,9 @@ from engine.transforms import Array, matrix_to_axis_angle
 #: Weight turning a rotation error (rad) into metres for the residual (0.1 m lever arm).
 ROTATION_WEIGHT_M = 0.1
 #: LM stops early when ``STALL_STEPS`` accepted steps in a row each lower the squared error by
-#: less than ``STALL_GAIN`` of it (it has settled on the nearest reachable pose), or when the
-#: damping reaches ``LAMBDA_MAX`` without a step that lowers it.
+#: less than ``STALL_GAIN`` of it (it has settled on the nearest reachable pose; not for
+#: redundant arms, which take every step), or when the damping reaches ``LAMBDA_MAX`` without
+#: a step that lowers it.
 STALL_GAIN = 1e-6
 STALL_STEPS = 3
 LAMBDA_MAX = 1e6
@@ -140,11 +141,12 @@ class NumericalIKSolver:
             cost_new = float(e_new @ e_new)
             if cost_new < cost or self.n > 6:
                 # An out-of-reach pose converges to the nearest reachable one at a positive
-                # cost; once steps stop gaining, more of them only cost time.
+                # cost; once steps stop gaining, more of them only cost time. (A redundant
+                # arm takes every step, its null-space pull included: no stall test there.)
                 stalled = stalled + 1 if cost - cost_new < STALL_GAIN * cost else 0
                 q, e, current, cost = q_new, e_new, current_new, cost_new
                 lam = max(lam / 3.0, 1e-12)
-                if stalled >= STALL_STEPS:
+                if stalled >= STALL_STEPS and self.n <= 6:
                     break
             else:
                 # Restore data for the kept q (the rejected trial overwrote it).
@@ -267,7 +269,8 @@ class NumericalIKSolver:
             r = idx[~accept]
             running[r[lam[r] >= LAMBDA_MAX]] = False
             lam[r] = np.minimum(lam[r] * 4.0, LAMBDA_MAX)
-            running[a[stalled[a] >= STALL_STEPS]] = False
+            if n <= 6:  # a redundant arm takes every step: no stall test (see solve_one)
+                running[a[stalled[a] >= STALL_STEPS]] = False
         dp = np.linalg.norm(e[:, :3], axis=1)
         dr = np.linalg.norm(e[:, 3:], axis=1)
         converged |= (dp < self.tol) & (dr < self.tol)
