@@ -1,25 +1,24 @@
 """The paper's examples (sec. 8) as job files, solved end to end, each result re-checked independently.
 
-The re-check does not trust the engine: it rebuilds the path with its own drive transform (scipy's
-rotation vectors), runs pinocchio's forward kinematics on the returned joint values and compares
-with [part][point(k)][D(r)][tool]^-1 (eq. 4, 7).
+The re-check (the ``recheck`` fixture of conftest.py) does not trust the engine: it rebuilds the
+path with its own drive transform (scipy's rotation vectors), runs pinocchio's forward kinematics
+on the returned joint values and compares with [part][point(k)][D(r)][tool]^-1 (eq. 4, 7).
 """
 
 from __future__ import annotations
 
 import json
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
-import pinocchio as pin
 import pytest
-from scipy.spatial.transform import Rotation
 
 from engine import solve_job
-from engine.robots.catalog import load_robot
-from engine.robots.pinocchio_model import build_pinocchio_model
 from schemas.job import Job, parse_job
 from schemas.result import Result
+
+Recheck = Callable[..., None]
 
 EXAMPLES = Path(__file__).resolve().parents[2] / "examples"
 
@@ -40,50 +39,7 @@ def _solved(results: dict[str, Result], name: str) -> Result:
     return results[name]
 
 
-def _pose(p: dict) -> np.ndarray:
-    w, x, y, z = p["quat_wxyz"]
-    T = np.eye(4)
-    T[:3, :3] = Rotation.from_quat([x, y, z, w]).as_matrix()
-    T[:3, 3] = p["position"]
-    return T
-
-
-def _drive(start: np.ndarray, end: np.ndarray, r: float) -> np.ndarray:
-    """[point(k)][D(r)]: straight line in the frame of point k, rotation about one fixed axis."""
-    D1 = np.linalg.inv(start) @ end
-    D = np.eye(4)
-    D[:3, :3] = Rotation.from_rotvec(r * Rotation.from_matrix(D1[:3, :3]).as_rotvec()).as_matrix()
-    D[:3, 3] = r * D1[:3, 3]
-    return start @ D
-
-
-def recheck(job: Job, result: Result) -> None:
-    """FK of every returned q reproduces the target to 0.1 mm / 1 mrad; joints within limits."""
-    robot = load_robot(job.robot.id or "")
-    model = build_pinocchio_model(robot.chain, robot.lower, robot.upper, robot.velocity)
-    data = model.createData()
-    tool0 = model.getFrameId("tool0")
-    raw = job.model_dump()
-    frames = [_pose(f) for f in raw["path"]["frames"]]
-    tcp_inv = np.linalg.inv(_pose(raw["tool"]["tcp"]))
-    part = np.array(result.placement.matrix)
-    assert result.trajectory, "a feasible result carries its trajectory"
-    worst_p = worst_r = 0.0
-    for s in result.trajectory:
-        q = np.array(s.q)
-        assert np.all(q >= robot.lower - 1e-9) and np.all(q <= robot.upper + 1e-9), (s.segment, s.r, q)
-        pin.framesForwardKinematics(model, data, q)
-        T = data.oMf[tool0].homogeneous
-        target = part @ _drive(frames[s.segment], frames[s.segment + 1], s.r) @ tcp_inv
-        worst_p = max(worst_p, float(np.linalg.norm(T[:3, 3] - target[:3, 3])))
-        worst_r = max(worst_r, float(Rotation.from_matrix(T[:3, :3].T @ target[:3, :3]).magnitude()))
-    assert worst_p < 1e-4 and worst_r < 1e-3, (worst_p, worst_r)
-    # The trajectory covers the whole path, end to end.
-    assert result.trajectory[0].segment == 0 and result.trajectory[0].r == 0.0
-    assert result.trajectory[-1].segment == len(frames) - 2 and result.trajectory[-1].r == 1.0
-
-
-def test_box_seam_is_feasible_and_certified(results: dict[str, Result]) -> None:
+def test_box_seam_is_feasible_and_certified(results: dict[str, Result], recheck: Recheck) -> None:
     job = _job("paper_box_seam")
     result = _solved(results, "paper_box_seam")
     assert result.feasible and result.status == "feasible"
@@ -95,7 +51,9 @@ def test_box_seam_is_feasible_and_certified(results: dict[str, Result]) -> None:
     recheck(job, result)
 
 
-def test_flat_table_keeps_pitch_and_roll_zero_and_is_no_better(results: dict[str, Result]) -> None:
+def test_flat_table_keeps_pitch_and_roll_zero_and_is_no_better(
+    results: dict[str, Result], recheck: Recheck
+) -> None:
     free = _solved(results, "paper_box_seam")
     job = _job("paper_flat_table")
     flat = _solved(results, "paper_flat_table")
@@ -107,7 +65,9 @@ def test_flat_table_keeps_pitch_and_roll_zero_and_is_no_better(results: dict[str
     recheck(job, flat)
 
 
-def test_extended_part_moves_away_and_keeps_the_safe_distance(results: dict[str, Result]) -> None:
+def test_extended_part_moves_away_and_keeps_the_safe_distance(
+    results: dict[str, Result], recheck: Recheck
+) -> None:
     from engine.objective import evaluate
     from engine.problem import build_problem
 

@@ -2,14 +2,21 @@
 
 from __future__ import annotations
 
+import json
+from pathlib import Path
+
 import numpy as np
 import pytest
 
+from engine import solve_job
 from engine.errors import InvalidJob
 from engine.kinematics.numerical import NumericalIKSolver
 from engine.robots.catalog import load_robot
 from engine.robots.urdf import load_urdf_robot
 from engine.transforms import matrix_to_rpy, pose_error
+from schemas.job import parse_job
+
+EXAMPLES = Path(__file__).resolve().parents[2] / "examples"
 
 
 def _origin(T: np.ndarray) -> str:
@@ -88,7 +95,7 @@ def test_urdf_numerical_ik_solves_catalog_poses() -> None:
 def test_out_of_reach_pose_stops_early_at_the_nearest_reachable_pose(monkeypatch) -> None:
     """LM on a pose 0.5 m beyond reach settles on the nearest reachable pose; it stops once
     its steps stop gaining instead of running all its iterations."""
-    import engine.kinematics.numerical as numerical
+    from engine.kinematics import numerical
 
     robot = load_urdf_robot(ur5_urdf())
     target = np.eye(4)
@@ -101,7 +108,7 @@ def test_out_of_reach_pose_stops_early_at_the_nearest_reachable_pose(monkeypatch
         return real(self, q, goal)
 
     monkeypatch.setattr(numerical.NumericalIKSolver, "_pose_error", counted)
-    q, residual, ok = robot.ik.solve_one(target, robot.ik.seeds[0])
+    _, residual, ok = robot.ik.solve_one(target, robot.ik.seeds[0])
     early_calls = calls["n"]
     monkeypatch.setattr(numerical, "STALL_STEPS", 10**9)
     monkeypatch.setattr(numerical, "LAMBDA_MAX", np.inf)
@@ -135,3 +142,17 @@ def test_errors_name_the_problem() -> None:
         load_urdf_robot(ur5_urdf(), base_link="link_2", tip_link="link_1")
     with pytest.raises(InvalidJob, match="defines no <link> elements"):
         load_urdf_robot('<robot name="my_arm">...</robot>')
+
+
+def test_an_arm_from_urdf_solves_the_box_seam_end_to_end(recheck) -> None:
+    """A custom arm (the UR5 written as URDF, numerical IK) solves part of the paper's box seam;
+    the answer re-checks against the catalog UR5's kinematics, which the URDF loader does not
+    use."""
+    raw = json.loads((EXAMPLES / "paper_box_seam.json").read_text())
+    raw["robot"] = {"urdf": ur5_urdf()}
+    raw["path"]["frames"] = raw["path"]["frames"][:9]  # the seam's first 8 segments: a short test
+    job = parse_job(json.dumps(raw))
+    result = solve_job(job)
+    assert result.feasible and result.certificate.passed
+    assert result.branch.name.startswith("seed=")
+    recheck(job, result, robot_id="ur5")
