@@ -30,7 +30,7 @@ import numpy as np
 
 from engine.objective import Evaluation, evaluate
 from engine.problem import Problem
-from engine.sumt import FD_STEP, BranchOutcome, Deadline, IterationRecord, ProgressCallback
+from engine.sumt import BranchOutcome, Deadline, IterationRecord, ProgressCallback, fd_step
 from engine.transforms import Array
 
 #: Armijo's sufficient-decrease constant c1 (eq. 3.6a).
@@ -91,6 +91,7 @@ def screen_branches(
     n = len(free)
     lo, hi = variables.lower[free], variables.upper[free]
     n_seg = max(len(problem.frames) - 1, 1)
+    h = fd_step(problem)
     starts = np.asarray(starts, dtype=float).reshape(len(branches), 6)
     ev0 = evaluate(problem, starts, np.asarray(branches))
     f_m0 = np.maximum(ev0.f_m, 1e-12)
@@ -106,7 +107,7 @@ def screen_branches(
             raise Deadline
         k = len(rows)
         pts = np.repeat(Z[:, None, :], n + 1, axis=1)
-        pts[:, 1:] += np.eye(n) * FD_STEP
+        pts[:, 1:] += np.eye(n) * h
         X = variables.expand(pts.reshape(k * (n + 1), n))
         which = np.repeat([r.branch for r in rows], n + 1)
         ev = evaluate(problem, X, which, stencil=n + 1)
@@ -116,7 +117,7 @@ def screen_branches(
         for r in rows:
             r.evaluations += n + 1
         base = np.arange(k) * (n + 1)
-        return phi[:, 0], (phi[:, 1:] - phi[:, :1]) / FD_STEP, ev.take(base)
+        return phi[:, 0], (phi[:, 1:] - phi[:, :1]) / h, ev.take(base)
 
     state = [_Branch(b, float(f_m0[i]), float(beta[i]), variables.reduce(starts[i]), np.inf,
                      np.zeros(n)) for i, b in enumerate(branches)]

@@ -21,6 +21,7 @@ about 0.01 %; the bench's gap column shows it).
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
@@ -91,6 +92,17 @@ class BranchOutcome:
     @property
     def objective(self) -> float:
         return float(self.evaluation.f_m[0])
+
+
+def fd_step(problem: Problem) -> float:
+    """Forward-difference step (m or rad) of the gradients for ``problem``.
+
+    ``FD_STEP``, or the square root of the IK solver's tolerance where that is larger: a
+    numerical solver converges to ``tol`` (1e-10), so the objective carries noise of that
+    order, and a step of sqrt(noise) balances it against the truncation error (with 1e-6 the
+    noisy gradients of a URDF arm cost L-BFGS-B's line searches a third more evaluations).
+    """
+    return max(FD_STEP, math.sqrt(float(getattr(problem.robot.ik, "tol", 0.0))))
 
 
 def paper_initial_joints(problem: Problem) -> list[Array]:
@@ -237,6 +249,7 @@ def run_branch(
     """
     variables = problem.variables
     free = variables.free
+    step = fd_step(problem)
     z = variables.reduce(start)
     ev0 = evaluate(problem, start[None], branch)
     f_m0 = max(float(ev0.f_m[0]), 1e-12)
@@ -272,7 +285,7 @@ def run_branch(
         beta = beta0 * BETA_GROWTH**stage
 
         def fun(zc: Array, beta: float = beta) -> tuple[float, Array]:
-            h = FD_STEP
+            h = step
             zs = np.concatenate([zc[None], zc + np.eye(len(zc)) * h])
             F, ev = batch(zs, beta)
             cache[zc.tobytes()] = (float(F[0] * f_m0), float(ev.f_m[0]), float(ev.penalty[0]))

@@ -156,3 +156,17 @@ def test_an_arm_from_urdf_solves_the_box_seam_end_to_end(recheck) -> None:
     assert result.feasible and result.certificate.passed
     assert result.branch.name.startswith("seed=")
     recheck(job, result, robot_id="ur5")
+
+
+def test_gradient_step_follows_the_ik_precision() -> None:
+    """Closed-form IK is exact to rounding: forward differences of 1e-6. Numerical IK converges
+    to 1e-10, and its noise would dominate such a step: sqrt(1e-10) = 1e-5."""
+    from dataclasses import replace
+
+    from engine.problem import build_problem
+    from engine.sumt import FD_STEP, fd_step
+
+    catalog = build_problem(parse_job((EXAMPLES / "paper_box_seam.json").read_text()))
+    assert fd_step(catalog) == FD_STEP == 1e-6
+    custom = replace(catalog, robot=load_urdf_robot(ur5_urdf()))
+    assert fd_step(custom) == pytest.approx(1e-5)
