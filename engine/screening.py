@@ -30,7 +30,7 @@ import numpy as np
 
 from engine.objective import Evaluation, evaluate
 from engine.problem import Problem
-from engine.sumt import BranchOutcome, Deadline, IterationRecord, ProgressCallback, fd_step
+from engine.sumt import BranchOutcome, Deadline, IterationRecord, ProgressCallback, beta_0, fd_step
 from engine.transforms import Array
 
 #: Armijo's sufficient-decrease constant c1 (eq. 3.6a).
@@ -90,12 +90,11 @@ def screen_branches(
     free = variables.free
     n = len(free)
     lo, hi = variables.lower[free], variables.upper[free]
-    n_seg = max(len(problem.frames) - 1, 1)
     h = fd_step(problem)
     starts = np.asarray(starts, dtype=float).reshape(len(branches), 6)
     ev0 = evaluate(problem, starts, np.asarray(branches))
     f_m0 = np.maximum(ev0.f_m, 1e-12)
-    beta = 1e3 * f_m0 / n_seg
+    beta = np.asarray(beta_0(problem, f_m0))
     history: dict[int, list[IterationRecord]] = {b: [] for b in branches}
     if n == 0:
         return [_outcome(problem, b, starts[i], ev0.take([i]), beta[i], 0, 1, history[b],
@@ -202,14 +201,14 @@ def _projected(g: Array, z: Array, lo: Array, hi: Array) -> Array:
 def _direction(s: _Branch, lo: Array, hi: Array) -> Array:
     """The quasi-Newton step ``-H g`` of one branch, held at active bounds, capped."""
     g = _projected(s.g, s.z, lo, hi)
+    steepest = -g * (FIRST_STEP / max(float(np.max(np.abs(g))), 1e-300))
     if s.H is None:
-        d = -g * (FIRST_STEP / max(float(np.max(np.abs(g))), 1e-300))
+        d = steepest
     else:
         d = -s.H @ g
         d = np.where(((s.z <= lo) & (d < 0)) | ((s.z >= hi) & (d > 0)), 0.0, d)
         if float(g @ d) >= 0.0:  # not a descent direction once projected
-            d = -g * (FIRST_STEP / max(float(np.max(np.abs(g))), 1e-300))
-            s.H = None
+            d, s.H = steepest, None
     big = float(np.max(np.abs(d))) if d.size else 0.0
     return d * (MAX_STEP / big) if big > MAX_STEP else d
 

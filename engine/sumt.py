@@ -105,6 +105,12 @@ def fd_step(problem: Problem) -> float:
     return max(FD_STEP, math.sqrt(float(getattr(problem.robot.ik, "tol", 0.0))))
 
 
+def beta_0(problem: Problem, f_m0: Array | float) -> Array | float:
+    """The first stage's penalty weight for a start with objective ``f_m0``: a penalty of 1e-3
+    (rad^2 or m^2 per path segment) costs as much as f_m itself."""
+    return 1e3 * np.asarray(f_m0) / max(len(problem.frames) - 1, 1)
+
+
 def paper_initial_joints(problem: Problem) -> list[Array]:
     """Joint vectors of the paper's rule (sec. 7.2): mid-travel, singular joints half-way.
 
@@ -217,12 +223,11 @@ def _ranked(
     sizes = [len(X) for X, _ in candidates]
     ev = evaluate(problem, np.concatenate([X for X, _ in candidates]),
                   np.repeat(np.asarray(branches), sizes))
-    n_seg = max(len(problem.frames) - 1, 1)
     out = []
     for (X, measure), f_m, pen in zip(candidates, np.split(ev.f_m, np.cumsum(sizes)[:-1]),
                                       np.split(ev.penalty, np.cumsum(sizes)[:-1])):
         f_m0 = max(float(np.median(f_m)), 1e-12)
-        score = f_m + 1e3 * f_m0 * pen / n_seg - 1e-9 * measure  # stable tie-break
+        score = f_m + beta_0(problem, f_m0) * pen - 1e-9 * measure  # stable tie-break
         out.append(np.argsort(score, kind="stable"))
     return out
 
@@ -253,9 +258,7 @@ def run_branch(
     z = variables.reduce(start)
     ev0 = evaluate(problem, start[None], branch)
     f_m0 = max(float(ev0.f_m[0]), 1e-12)
-    n_seg = max(len(problem.frames) - 1, 1)
-    # beta_0 makes a penalty of 1e-3 (rad^2 or m^2 per segment) cost as much as f_m itself.
-    beta0 = 1e3 * f_m0 / n_seg
+    beta0 = float(beta_0(problem, f_m0))
     history: list[IterationRecord] = []
     counter = {"evaluations": 1, "iterations": 0}
     bounds = list(zip(variables.lower[free], variables.upper[free]))

@@ -150,6 +150,23 @@ def matrix_to_axis_angle(R: ArrayLike) -> tuple[Array, Array]:
     return axis, angle
 
 
+def rotation_vector(R: Array) -> Array:
+    """log of rotations ``R (B, 3, 3)`` as axis * angle ``(B, 3)``, accurate down to tiny angles
+    (where an axis read from the antisymmetric part alone would lose its direction)."""
+    w = 0.5 * np.stack([R[:, 2, 1] - R[:, 1, 2], R[:, 0, 2] - R[:, 2, 0], R[:, 1, 0] - R[:, 0, 1]],
+                       axis=-1)  # sin(angle) * axis
+    sin = np.linalg.norm(w, axis=-1)
+    cos = 0.5 * (np.trace(R, axis1=-2, axis2=-1) - 1.0)
+    angle = np.arctan2(sin, cos)
+    scale = np.where(sin > 1e-12, angle / np.maximum(sin, 1e-300), 1.0)
+    out = w * scale[:, None]
+    near_pi = cos < -0.99  # the antisymmetric part vanishes at pi: take the axis from R + I
+    if np.any(near_pi):
+        axis, ang = matrix_to_axis_angle(R[near_pi])
+        out[near_pi] = axis * ang[:, None]
+    return out
+
+
 def skew(v: ArrayLike) -> Array:
     """Cross-product matrix ``[v]x`` of ``(..., 3)`` vectors; ``(..., 3, 3)``."""
     v = np.asarray(v, dtype=float)

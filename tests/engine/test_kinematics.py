@@ -280,8 +280,7 @@ def test_numerical_ik_batched_paths_solve_as_well_as_one_path_at_a_time(n_joints
 
 
 def test_rotation_vector_is_accurate_from_tiny_angles_to_pi() -> None:
-    from engine.kinematics.numerical import rotation_vector
-    from engine.transforms import axis_angle_to_matrix
+    from engine.transforms import axis_angle_to_matrix, rotation_vector
 
     rng = np.random.default_rng(8)
     axes = rng.normal(size=(400, 3))
