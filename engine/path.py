@@ -93,37 +93,58 @@ class PathSamples:
 
 def drive_transforms(frames: Array) -> list[DriveTransform]:
     """Drive transform of every segment of the path given by frames ``(K, 4, 4)``."""
-    return [DriveTransform.between(frames[k], frames[k + 1]) for k in range(len(frames) - 1)]
+    dp, axis, angle = _drives(frames)
+    return [DriveTransform(dp[k], axis[k], float(angle[k])) for k in range(len(angle))]
 
 
-def path_poses(frames: Array, drives: list[DriveTransform], segment: Array, r: Array) -> Array:
+def _drives(frames: Array) -> tuple[Array, Array, Array]:
+    """Every segment's drive transform (eq. 6) at once: ``dp (K-1, 3)``, ``axis (K-1, 3)`` and
+    ``angle (K-1,)``, as in :meth:`DriveTransform.between`."""
+    frames = np.asarray(frames, dtype=float)
+    D1 = inverse(frames[:-1]) @ frames[1:]
+    axis, angle = matrix_to_axis_angle(D1[:, :3, :3])
+    return D1[:, :3, 3].copy(), axis, angle
+
+
+def _poses(frames: Array, drives: tuple[Array, Array, Array], segment: Array, r: Array) -> Array:
     """[point(k)][D(r)] for arrays of segment indices and r values; ``(S, 4, 4)`` (eq. 3)."""
-    segment = np.asarray(segment, dtype=int)
-    r = np.asarray(r, dtype=float)
-    out = np.empty((len(r), 4, 4))
-    for k in np.unique(segment):
-        sel = segment == k
-        out[sel] = frames[k] @ drives[k].at(r[sel])
-    return out
+    dp, axis, angle = drives
+    D = homogeneous(axis_angle_to_matrix(axis[segment], r * angle[segment]), r[:, None] * dp[segment])
+    return np.asarray(frames, dtype=float)[segment] @ D
+
+
+def _shared_end_samples(steps: Array, nodes: Array, weights: Array) -> tuple[Array, Array, Array]:
+    """Segment index, r and weight of every sample when segment k carries ``nodes[k]`` (its
+    ``steps[k] + 1`` nodes on [0, 1], both ends included) with ``weights[k]``, and r = 0 of
+    segment k > 0 is r = 1 of segment k - 1: one sample carrying both weights."""
+    counts = steps.copy()
+    counts[0] += 1
+    segment = np.repeat(np.arange(len(steps)), counts)
+    first = np.concatenate([[0], np.cumsum(counts)[:-1]])  # where each segment's samples start
+    # Node index within its segment: 0..steps for segment 0, 1..steps for the others.
+    index = np.arange(len(segment)) - first[segment] + (segment > 0)
+    r = nodes(segment, index)
+    w = weights(segment, index)
+    # The shared r = 0 of segment k adds its weight to the last sample of segment k - 1.
+    if len(steps) > 1:
+        w[first[1:] - 1] += weights(np.arange(1, len(steps)), np.zeros(len(steps) - 1, int))
+    return segment, r, w
 
 
 def quadrature_samples(frames: Array, per_segment: int) -> PathSamples:
     """Samples and weights of the quadrature rule with ``per_segment`` nodes on every segment."""
-    drives = drive_transforms(frames)
+    drives = _drives(frames)
     nodes, weights = lobatto_rule(per_segment)
-    shared = per_segment >= 2
-    seg_list, r_list, w_list = [], [], []
-    for k in range(len(drives)):
-        for i, (rn, wn) in enumerate(zip(nodes, weights)):
-            if shared and k > 0 and i == 0:
-                w_list[-1] += wn  # r = 0 of segment k is r = 1 of segment k-1
-                continue
-            seg_list.append(k)
-            r_list.append(rn)
-            w_list.append(wn)
-    segment = np.array(seg_list, dtype=int)
-    r = np.array(r_list, dtype=float)
-    return PathSamples(segment, r, path_poses(frames, drives, segment, r), np.array(w_list))
+    K = len(drives[2])
+    if per_segment >= 2:
+        segment, r, w = _shared_end_samples(
+            np.full(K, per_segment - 1), lambda k, i: nodes[i], lambda k, i: weights[i].copy()
+        )
+    else:
+        segment = np.repeat(np.arange(K), per_segment)
+        r = np.tile(nodes, K)
+        w = np.tile(weights, K)
+    return PathSamples(segment, r, _poses(frames, drives, segment, r), w)
 
 
 def fine_sample_count(frames: Array, step_m: float, step_rad: float) -> float:
@@ -131,12 +152,11 @@ def fine_sample_count(frames: Array, step_m: float, step_rad: float) -> float:
 
     A float, ``inf`` when a step is so small (or zero) that the count does not fit a number.
     """
+    dp, _, angle = _drives(frames)
     with np.errstate(divide="ignore", over="ignore", invalid="ignore"):
-        total = 1.0
-        for d in drive_transforms(frames):
-            per = max(np.divide(d.length, step_m), np.divide(d.angle, step_rad))
-            total += max(1.0, float(np.ceil(per - 1e-9))) if np.isfinite(per) else np.inf
-    return total
+        per = np.maximum(np.divide(np.linalg.norm(dp, axis=-1), step_m), np.divide(angle, step_rad))
+        steps = np.where(np.isfinite(per), np.maximum(1.0, np.ceil(per - 1e-9)), np.inf)
+    return float(1.0 + np.sum(steps))
 
 
 def fine_samples(frames: Array, step_m: float, step_rad: float) -> PathSamples:
@@ -145,18 +165,16 @@ def fine_samples(frames: Array, step_m: float, step_rad: float) -> PathSamples:
     Used to certify a placement on the whole path, not only at the quadrature nodes. The
     weights are those of the trapezoidal rule, so integrals over these samples are comparable.
     """
-    drives = drive_transforms(frames)
-    seg_list, r_list, w_list = [], [], []
-    for k, d in enumerate(drives):
-        steps = max(1, int(np.ceil(max(d.length / step_m, d.angle / step_rad) - 1e-9)))
-        rs = np.linspace(0.0, 1.0, steps + 1)
-        start = 0 if k == 0 else 1
-        if k > 0:
-            w_list[-1] += 0.5 / steps
-        for i in range(start, steps + 1):
-            seg_list.append(k)
-            r_list.append(rs[i])
-            w_list.append((0.5 if i in (0, steps) else 1.0) / steps)
-    segment = np.array(seg_list, dtype=int)
-    r = np.array(r_list, dtype=float)
-    return PathSamples(segment, r, path_poses(frames, drives, segment, r), np.array(w_list))
+    drives = _drives(frames)
+    dp, _, angle = drives
+    per = np.maximum(np.linalg.norm(dp, axis=-1) / step_m, angle / step_rad)
+    steps = np.maximum(1, np.ceil(per - 1e-9)).astype(int)
+
+    def weight(k: Array, i: Array) -> Array:
+        return np.where((i == 0) | (i == steps[k]), 0.5, 1.0) / steps[k]
+
+    def node(k: Array, i: Array) -> Array:  # np.linspace(0, 1, steps + 1)[i], bit for bit
+        return np.where(i == steps[k], 1.0, i * (1.0 / steps[k]))
+
+    segment, r, w = _shared_end_samples(steps, node, weight)
+    return PathSamples(segment, r, _poses(frames, drives, segment, r), w)
