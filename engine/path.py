@@ -15,7 +15,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from engine.transforms import Array, axis_angle_to_matrix, homogeneous, inverse, matrix_to_axis_angle
+from engine.transforms import (
+    Array,
+    axis_angle_to_matrix,
+    homogeneous,
+    inverse,
+    matrix_to_axis_angle,
+)
 
 
 @dataclass(frozen=True)
