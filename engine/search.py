@@ -157,7 +157,8 @@ def solve_single(
     if problem.initial is not None:
         starts = np.repeat(problem.initial[None], len(branches), axis=0)
     else:
-        starts = np.stack([X[0] for X in branch_initial_placements(screening, branches, count=1)])
+        starts = np.stack([X[0] for X in branch_initial_placements(
+            screening, branches, count=1, drop=(DROP_FACTOR, REFINE_BRANCHES))])
     report.phase(0.0, PhaseProgress.SCREEN_SHARE, objective=False)
     # Screening gets at most a quarter of the time left.
     screened = screen_branches(screening, branches, starts,

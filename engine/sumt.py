@@ -144,7 +144,11 @@ def initial_placements(
 
 
 def branch_initial_placements(
-    problem: Problem, branches: tuple[int, ...], count: int = 4, samples: int = INITIAL_SAMPLES
+    problem: Problem,
+    branches: tuple[int, ...],
+    count: int = 4,
+    samples: int = INITIAL_SAMPLES,
+    drop: tuple[float, int] | None = None,
 ) -> list[Array]:
     """Candidate initial locations ``(count, 6)`` for each of ``branches``, best first.
 
@@ -162,19 +166,57 @@ def branch_initial_placements(
     A placement problem has several local optima per branch region; the sample size is what
     makes the start land in the best one's basin across seeds (measured on the six bench jobs,
     seeds 0-9: 48 samples left gaps up to 16 % to the best known, 384 samples at most 1 %).
+
+    ``drop = (factor, keep)`` tells that the caller drops every branch whose start has a
+    penalised objective ``F = f_m + beta_0 P`` (``beta_0`` of that start) over ``factor`` times
+    the ``keep``-th best start's, as :func:`engine.screening.screen_branches` does. The last
+    round (with collision, the costly one) then runs first on the ``keep`` branches with the
+    lowest lower bound of F, the same F without the collision penalty, and skips the branches
+    whose bound already exceeds ``factor`` times the worst F of those: the caller would drop
+    them with any of their candidates. They keep their best candidates without collision.
     """
     candidates = _candidates(problem, branches, samples)
     bare = replace(problem, scene=None)
     rounds = [(bare.coarse(PRESCREEN_SEGMENTS), PRESCREEN_KEEP)]
     if problem.scene is not None:
         rounds.append((bare, INITIAL_SHORTLIST))
-    rounds.append((problem, count))
+    bounds: list[float] | None = None
     for model, keep in rounds:
-        if all(len(X) <= keep for X, _ in candidates) and model is not problem:
+        if all(len(X) <= keep for X, _ in candidates):
             continue
-        order = _ranked(model, candidates, branches)
+        order, evs = _ranked(model, candidates, branches)
         candidates = [(X[o[:keep]], m[o[:keep]]) for (X, m), o in zip(candidates, order)]
+        if model is bare:  # the problem's samples without collision: F less f_ca, a lower bound
+            bounds = [float(np.min(_start_F(problem, e.take(o[:keep])))) for e, o in zip(evs, order)]
+    todo = list(range(len(branches)))
+    if drop is not None and bounds is not None and len(branches) > drop[1]:
+        factor, keep = drop
+        first = sorted(todo, key=lambda i: bounds[i])[:keep]
+        worst = max(float(_start_F(problem, e)[0]) for e in
+                    _last_round(problem, candidates, branches, first, count))
+        todo = [i for i in todo if i not in first and bounds[i] <= factor * worst]
+        for i in set(range(len(branches))) - set(first) - set(todo):
+            candidates[i] = (candidates[i][0][:count], candidates[i][1][:count])
+    _last_round(problem, candidates, branches, todo, count)
     return [X for X, _ in candidates]
+
+
+def _start_F(problem: Problem, ev: Evaluation) -> Array:
+    """``F = f_m + beta_0 P`` of placements as starts of a SUMT run (``beta_0`` of each)."""
+    return ev.f_m + np.asarray(beta_0(problem, np.maximum(ev.f_m, 1e-12))) * ev.penalty
+
+
+def _last_round(problem: Problem, candidates: list[tuple[Array, Array]],
+                branches: tuple[int, ...], which: list[int], count: int) -> list[Evaluation]:
+    """Rank the candidates of branches ``which`` on ``problem`` and keep their ``count`` best,
+    in place; the kept candidates' evaluations, per branch of ``which``."""
+    if not which:
+        return []
+    order, evs = _ranked(problem, [candidates[i] for i in which], tuple(branches[i] for i in which))
+    for i, o in zip(which, order):
+        X, m = candidates[i]
+        candidates[i] = (X[o[:count]], m[o[:count]])
+    return [e.take(o[:count]) for e, o in zip(evs, order)]
 
 
 def _candidates(
@@ -216,20 +258,22 @@ def _candidates(
 
 def _ranked(
     problem: Problem, candidates: list[tuple[Array, Array]], branches: tuple[int, ...]
-) -> list[Array]:
+) -> tuple[list[Array], list[Evaluation]]:
     """For each branch's candidates ``(X, measure)``, their indices by the penalised objective
     on ``problem``'s samples, best first (``measure``, |det J| at each candidate's pose, breaks
-    ties). Every branch's candidates go through one evaluation."""
+    ties), and their evaluation. Every branch's candidates go through one evaluation."""
     sizes = [len(X) for X, _ in candidates]
     ev = evaluate(problem, np.concatenate([X for X, _ in candidates]),
                   np.repeat(np.asarray(branches), sizes))
-    out = []
-    for (X, measure), f_m, pen in zip(candidates, np.split(ev.f_m, np.cumsum(sizes)[:-1]),
-                                      np.split(ev.penalty, np.cumsum(sizes)[:-1])):
-        f_m0 = max(float(np.median(f_m)), 1e-12)
-        score = f_m + beta_0(problem, f_m0) * pen - 1e-9 * measure  # stable tie-break
+    cuts = np.concatenate([[0], np.cumsum(sizes)])
+    out, evs = [], []
+    for (X, measure), a, b in zip(candidates, cuts[:-1], cuts[1:]):
+        e = ev.take(np.arange(a, b))
+        f_m0 = max(float(np.median(e.f_m)), 1e-12)
+        score = e.f_m + beta_0(problem, f_m0) * e.penalty - 1e-9 * measure  # stable tie-break
         out.append(np.argsort(score, kind="stable"))
-    return out
+        evs.append(e)
+    return out, evs
 
 
 def run_branch(

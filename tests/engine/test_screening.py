@@ -104,6 +104,27 @@ def test_screening_descends_within_bounds_and_drops_hopeless_branches(bounded: P
         assert o.evaluation.total(o.beta)[0] > final[1]  # not among the two continued
 
 
+def test_starts_skip_only_the_collision_round_of_branches_screening_drops(bounded: Problem) -> None:
+    coarse = bounded.coarse(8)
+    branches = tuple(range(8))
+    full = branch_initial_placements(coarse, branches, count=1)
+    pruned = branch_initial_placements(coarse, branches, count=1, drop=(10.0, 2))
+    same = [i for i in range(8) if np.array_equal(full[i], pruned[i])]
+    assert len(same) < 8, "the test needs a cell where some branches are hopeless"
+    # Every branch whose start changed is dropped by screening at its first step, with the
+    # start it got and with the start the full ranking gives it; the others screen alike.
+    for starts in (full, pruned):
+        out = screen_branches(coarse, branches, np.stack([X[0] for X in starts]),
+                              time.monotonic() + 60.0, 8, keep=2)
+        for i in set(range(8)) - set(same):
+            assert out[i].iterations == 0 and "dropped" in out[i].message
+        kept = {i: o for i, o in enumerate(out) if i in same}
+        if starts is full:
+            reference = kept
+    for i, o in kept.items():
+        np.testing.assert_array_equal(o.X, reference[i].X)
+
+
 def test_screening_stops_at_the_deadline(bounded: Problem) -> None:
     coarse = bounded.coarse(8)
     branches = (0, 4)
