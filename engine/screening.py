@@ -63,6 +63,8 @@ class _Branch:
     evaluations: int = 0
     failures: int = 0
     done: str = ""
+    #: The evaluation (one row) at ``z``: of the stencil's base point that was accepted.
+    ev: Evaluation | None = None
 
 
 def screen_branches(
@@ -92,39 +94,47 @@ def screen_branches(
     lo, hi = variables.lower[free], variables.upper[free]
     h = fd_step(problem)
     starts = np.asarray(starts, dtype=float).reshape(len(branches), 6)
-    ev0 = evaluate(problem, starts, np.asarray(branches))
-    f_m0 = np.maximum(ev0.f_m, 1e-12)
-    beta = np.asarray(beta_0(problem, f_m0))
     history: dict[int, list[IterationRecord]] = {b: [] for b in branches}
     if n == 0:
+        ev0 = evaluate(problem, starts, np.asarray(branches))
+        beta = np.asarray(beta_0(problem, np.maximum(ev0.f_m, 1e-12)))
         return [_outcome(problem, b, starts[i], ev0.take([i]), beta[i], 0, 1, history[b],
                          "every placement variable is fixed") for i, b in enumerate(branches)]
 
-    def stencils(rows: list[_Branch], Z: Array) -> tuple[Array, Array, Evaluation]:
-        """phi, its forward-difference gradient and the base rows' evaluation at ``Z (k, n)``."""
-        if time.monotonic() > deadline:
+    def stencils(rows: list[_Branch], Z: Array, timed: bool = True) -> Evaluation:
+        """The evaluation of the forward-difference stencils at ``Z (k, n)``, ``n + 1`` rows
+        each, the base point first (``timed``: raise :class:`Deadline` past the deadline)."""
+        if timed and time.monotonic() > deadline:
             raise Deadline
-        k = len(rows)
         pts = np.repeat(Z[:, None, :], n + 1, axis=1)
         pts[:, 1:] += np.eye(n) * h
-        X = variables.expand(pts.reshape(k * (n + 1), n))
+        X = variables.expand(pts.reshape(len(rows) * (n + 1), n))
         which = np.repeat([r.branch for r in rows], n + 1)
-        ev = evaluate(problem, X, which, stencil=n + 1)
-        scale = np.repeat([r.f_m0 for r in rows], n + 1)
-        betas = np.repeat([r.beta for r in rows], n + 1)
-        phi = ((ev.f_m + betas * ev.penalty) / scale).reshape(k, n + 1)
         for r in rows:
             r.evaluations += n + 1
-        base = np.arange(k) * (n + 1)
-        return phi[:, 0], (phi[:, 1:] - phi[:, :1]) / h, ev.take(base)
+        return evaluate(problem, X, which, stencil=n + 1)
 
-    state = [_Branch(b, float(f_m0[i]), float(beta[i]), variables.reduce(starts[i]), np.inf,
-                     np.zeros(n)) for i, b in enumerate(branches)]
+    def phi(rows: list[_Branch], ev: Evaluation) -> tuple[Array, Array, Evaluation]:
+        """phi, its forward-difference gradient and the base rows' evaluation."""
+        scale = np.repeat([r.f_m0 for r in rows], n + 1)
+        betas = np.repeat([r.beta for r in rows], n + 1)
+        values = ((ev.f_m + betas * ev.penalty) / scale).reshape(len(rows), n + 1)
+        base = np.arange(len(rows)) * (n + 1)
+        return values[:, 0], (values[:, 1:] - values[:, :1]) / h, ev.take(base)
+
+    # The starts' stencils come first: their base rows give each branch's f_m0 and beta_0.
+    state = [_Branch(b, 1.0, 0.0, variables.reduce(starts[i]), np.inf, np.zeros(n))
+             for i, b in enumerate(branches)]
+    first = stencils(state, np.stack([s.z for s in state]), timed=False)
+    f_m0 = np.maximum(first.f_m[:: n + 1], 1e-12)
+    beta = np.asarray(beta_0(problem, f_m0))
+    for s, f, b in zip(state, f_m0, beta):
+        s.f_m0, s.beta = float(f), float(b)
+    F, G, ev0 = phi(state, first)
+    for i, (s, f, g) in enumerate(zip(state, F, G)):
+        s.F, s.g, s.ev = float(f), g, ev0.take([i])
     timed_out = False
     try:
-        F, G, _ = stencils(state, np.stack([s.z for s in state]))
-        for s, f, g in zip(state, F, G):
-            s.F, s.g = float(f), g
         _drop_hopeless(state, keep)
         for it in range(iterations):
             running = [s for s in state if not s.done]
@@ -139,7 +149,7 @@ def screen_branches(
                 rows = [running[i] for i in pending]
                 trial = np.stack([np.clip(running[i].z + alpha[i] * directions[i], lo, hi)
                                   for i in pending])
-                F_t, G_t, ev_t = stencils(rows, trial)
+                F_t, G_t, ev_t = phi(rows, stencils(rows, trial))
                 retry = []
                 for j, i in enumerate(pending):
                     s = running[i]
@@ -147,6 +157,7 @@ def screen_branches(
                     slope = float(s.g @ step)
                     if np.isfinite(F_t[j]) and F_t[j] <= s.F + ARMIJO_C1 * slope:
                         _accept(s, trial[j], float(F_t[j]), G_t[j], lo, hi)
+                        s.ev = ev_t.take([j])
                         history[s.branch].append(IterationRecord(
                             s.branch, 0, s.beta, s.iterations, variables.expand(s.z).tolist(),
                             s.F * s.f_m0, float(ev_t.f_m[j]), float(ev_t.penalty[j])))
@@ -171,14 +182,13 @@ def screen_branches(
                          it + 1, best)
     except Deadline:
         timed_out = True
-    final = np.stack([variables.expand(s.z) for s in state])
-    ev = evaluate(problem, final, np.asarray(branches))
     out = []
-    for i, s in enumerate(state):
+    for s in state:
         message = ("time limit reached" if timed_out else
                    f"screened: {s.iterations} iterations" + (f" ({s.done})" if s.done else ""))
-        out.append(_outcome(problem, s.branch, final[i], ev.take([i]), s.beta, s.iterations,
-                            s.evaluations + 2, history[s.branch], message, timed_out))
+        assert s.ev is not None
+        out.append(_outcome(problem, s.branch, variables.expand(s.z), s.ev, s.beta, s.iterations,
+                            s.evaluations, history[s.branch], message, timed_out))
     return out
 
 

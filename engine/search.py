@@ -185,7 +185,7 @@ def solve_single(
         name = f"{label}branch {o.branch} ({robot.ik.branches[o.branch]})"
         report.phase(PhaseProgress.SCREEN_SHARE + i * width, width)
         refined = run_branch(problem, o.branch, o.X, time.monotonic() + share, report, name,
-                             incumbent=incumbent)
+                             incumbent=incumbent, start_evaluation=o.evaluation)
         if refined.penalty_free:
             incumbent = min(incumbent, refined.objective)
             refined_any_feasible = True

@@ -284,6 +284,7 @@ def run_branch(
     progress: ProgressCallback | None = None,
     label: str = "",
     incumbent: float = np.inf,
+    start_evaluation: Evaluation | None = None,
 ) -> BranchOutcome:
     """SUMT (eq. 24) on one IK branch from the placement ``start (6,)``.
 
@@ -295,16 +296,18 @@ def run_branch(
     (on any branch). The exterior penalty function bounds the constrained optimum from below
     (min F_beta <= f*, and it rises with beta), so a stage ending with F above the incumbent
     proves this branch cannot win and the run stops there ("pruned").
+
+    ``start_evaluation``: ``evaluate(problem, start[None], branch)`` where the caller has it.
     """
     variables = problem.variables
     free = variables.free
     step = fd_step(problem)
     z = variables.reduce(start)
-    ev0 = evaluate(problem, start[None], branch)
+    ev0 = start_evaluation if start_evaluation is not None else evaluate(problem, start[None], branch)
     f_m0 = max(float(ev0.f_m[0]), 1e-12)
     beta0 = float(beta_0(problem, f_m0))
     history: list[IterationRecord] = []
-    counter = {"evaluations": 1, "iterations": 0}
+    counter = {"evaluations": int(start_evaluation is None), "iterations": 0}
     bounds = list(zip(variables.lower[free], variables.upper[free]))
     bounds = [(None if not np.isfinite(a) else a, None if not np.isfinite(b) else b) for a, b in bounds]
 
@@ -323,11 +326,14 @@ def run_branch(
                              history, "every placement variable is fixed")
 
     best_z = z.copy()
+    ev = ev0  # the evaluation at best_z
     beta = beta0
     stage = 0
     timed_out = False
     message = ""
     cache: dict[bytes, tuple[float, float, float]] = {}
+    #: The stage's stencil base rows' evaluations (exact: the plain evaluation of that point).
+    base: dict[bytes, Evaluation] = {}
     for stage in range(MAX_STAGES):
         beta = beta0 * BETA_GROWTH**stage
 
@@ -336,6 +342,7 @@ def run_branch(
             zs = np.concatenate([zc[None], zc + np.eye(len(zc)) * h])
             F, ev = batch(zs, beta)
             cache[zc.tobytes()] = (float(F[0] * f_m0), float(ev.f_m[0]), float(ev.penalty[0]))
+            base[zc.tobytes()] = ev.take([0])
             return float(F[0]), (F[1:] - F[0]) / h
 
         def callback(xk: Array, stage: int = stage, beta: float = beta) -> None:
@@ -359,8 +366,12 @@ def run_branch(
                 z = variables.reduce(np.asarray(history[-1].x))
             break
         best_z = z.copy()
-        ev = evaluate(problem, variables.expand(best_z)[None], branch)
-        counter["evaluations"] += 1
+        if best_z.tobytes() in base:  # L-BFGS-B ends on a point it evaluated
+            ev = base[best_z.tobytes()]
+        else:
+            ev = evaluate(problem, variables.expand(best_z)[None], branch)
+            counter["evaluations"] += 1
+        base.clear()
         if ev.satisfied(problem.safe_distance)[0]:
             message = f"constraints met after stage {stage} (beta = {beta:.3g})"
             break
@@ -372,7 +383,6 @@ def run_branch(
         message = f"penalties still {float(ev.penalty[0]):.3g} after {MAX_STAGES} stages"
 
     X = variables.expand(best_z)
-    ev = evaluate(problem, X[None], branch)
     return BranchOutcome(
         branch=branch,
         X=X,
