@@ -220,9 +220,12 @@ def evaluate(
     B, S = reachable.shape
     w = s.weights[None, :]
 
-    # Frames are for the collision scene and the geometric Jacobian; skip them when neither
-    # needs them.
-    needs_frames = problem.scene is not None or robot.det_jacobian is None
+    # Frames are for the collision scene and the geometric Jacobian. With a closed-form det J
+    # only the rows whose collision is computed need them (a stencil's base rows and the
+    # samples near contact of its other rows).
+    size = B if stencil is True else int(stencil)
+    stencils = problem.scene is not None and size > 1 and B > 1
+    needs_frames = robot.det_jacobian is None or (problem.scene is not None and not stencils)
     frames = robot.chain.frames(q) if needs_frames else None
     det_j = signed_manipulability(problem, q, frames)
     floor = 1e-3 * problem.det_ref
@@ -239,25 +242,27 @@ def evaluate(
     clearance = None
     f_ca = np.zeros(B)
     if problem.scene is not None:
-        assert frames is not None
         sd = problem.safe_distance + settings.clearance_margin
         cutoff = None if exact_below is None else (sd + 0.02 if exact_below < 0 else exact_below)
         part_poses = np.broadcast_to(P[:, None], (B, S, 4, 4))
-        size = B if stencil is True else int(stencil)
-        if size > 1 and B > 1:
+        if stencils:
             if B % size:
                 raise ValueError(f"stencil: {B} rows are not a whole number of {size}-row stencils")
             base = np.arange(0, B, size)
-            d_base = _distances(problem, frames[base], part_poses[base], cutoff)
+            frames_base = robot.chain.frames(q[base]) if frames is None else frames[base]
+            d_base = _distances(problem, frames_base, part_poses[base], cutoff)
             d = np.repeat(d_base, size, axis=0)
             near = np.repeat(np.min(d_base, axis=-1) < sd + STENCIL_GUARD_M, size, axis=0)
             near[base] = False
             rows, cols = np.nonzero(near)
             if rows.size:
+                frames_near = (robot.chain.frames(q[rows, cols]) if frames is None
+                               else frames[rows, cols])
                 d[rows, cols] = _distances(
-                    problem, frames[rows, cols][:, None], part_poses[rows, cols][:, None], cutoff
+                    problem, frames_near[:, None], part_poses[rows, cols][:, None], cutoff
                 )[:, 0]
         else:
+            assert frames is not None
             d = _distances(problem, frames, part_poses, cutoff)
         deficit = np.maximum(sd - d, 0.0)
         per_sample = np.where(reachable, np.sum(deficit**2, axis=-1), 0.0)
