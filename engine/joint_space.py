@@ -10,7 +10,10 @@ copy without a wrap-around: it is the one an exported program commands.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
+from numba import njit
 
 from engine.transforms import Array
 
@@ -57,29 +60,63 @@ def fit_turns(q: Array, lower: Array, upper: Array) -> Array:
     (the joint-limit penalty, eq. 16), then the distance of the mean from mid-range. Where some
     k puts the whole trajectory inside the limits (its minimum and maximum tell), the violation
     is zero and only the centring decides; the violation sums are computed for the others only.
+    One compiled pass per trajectory and joint (the optimiser's batches are small, where numpy
+    pays more per operation than the arithmetic costs).
     """
-    qu = unwrap(q)
-    lower = np.asarray(lower, dtype=float)
-    upper = np.asarray(upper, dtype=float)
-    shift = 2.0 * np.pi * _TURNS  # (5,)
-    q_min = np.min(qu, axis=-2)[..., None] + shift  # (..., n, 5)
-    q_max = np.max(qu, axis=-2)[..., None] + shift
-    inside = (q_min >= lower[:, None]) & (q_max <= upper[:, None])
-    centre = np.abs(np.mean(qu, axis=-2)[..., None] + shift - ((lower + upper) / 2.0)[:, None])
-    # Violation dominates; the centring term only breaks ties between copies that both fit.
-    key = np.where(inside, 0.0, np.inf) + centre * 1e-6
-    outside = ~np.any(inside, axis=-1)  # (..., n): no copy fits, weigh the violations
-    if np.any(outside):
-        lead, joint = np.nonzero(outside.reshape(-1, outside.shape[-1]))
-        flat = qu.reshape((-1,) + qu.shape[-2:])  # (M, S, n)
-        traj = flat[lead, :, joint][..., None] + shift  # (K, S, 5)
-        lo, hi = lower[joint][:, None, None], upper[joint][:, None, None]
-        viol = np.maximum(lo - traj, 0.0) + np.maximum(traj - hi, 0.0)
-        key.reshape(-1, *key.shape[-2:])[lead, joint] = (
-            np.sum(viol**2, axis=-2) * 1e6 + centre.reshape(-1, *centre.shape[-2:])[lead, joint] * 1e-6
-        )
-    best = np.argmin(key, axis=-1)  # (..., n)
-    return qu + shift[best][..., None, :]
+    q = np.asarray(q, dtype=float)
+    if q.shape[-2] == 0:
+        return q.copy()
+    flat = np.ascontiguousarray(q.reshape((-1,) + q.shape[-2:]))
+    out = np.empty_like(flat)
+    # Copies of the small arrays: writeable and contiguous, one compiled signature.
+    _fit_turns(flat, np.array(lower, dtype=float), np.array(upper, dtype=float),
+               _TURNS.astype(float), out)
+    return out.reshape(q.shape)
+
+
+@njit(cache=True)
+def _fit_turns(q: Array, lower: Array, upper: Array, turns: Array,
+               out: Array) -> None:  # pragma: no cover - compiled; tested through fit_turns
+    """:func:`fit_turns` of ``q (M, S, n)`` into ``out``: :func:`unwrap`, then the turn
+    ``turns[k]`` with the smallest key (squared violation, then 1e-6 x the centring)."""
+    M, S, n = q.shape
+    for m in range(M):
+        for j in range(n):
+            out[m, 0, j] = q[m, 0, j]
+            cum = 0.0
+            for s in range(1, S):
+                t = np.rint((q[m, s, j] - q[m, s - 1, j]) * (0.5 / math.pi))
+                if not math.isnan(t):  # a NaN sample does not shift those after it
+                    cum += t
+                out[m, s, j] = q[m, s, j] - (2.0 * math.pi) * cum
+            lo = hi = total = out[m, 0, j]
+            for s in range(1, S):
+                v = out[m, s, j]
+                lo, hi, total = min(lo, v), max(hi, v), total + v
+            mid = (lower[j] + upper[j]) / 2.0
+            mean = total / S
+            best, best_key, any_inside = 0, math.inf, False
+            for k in range(turns.shape[0]):
+                shift = 2.0 * math.pi * turns[k]
+                if lo + shift >= lower[j] and hi + shift <= upper[j]:
+                    any_inside = True
+                    key = abs(mean + shift - mid) * 1e-6
+                    if key < best_key:
+                        best, best_key = k, key
+            if not any_inside:  # no copy fits: weigh the violations
+                for k in range(turns.shape[0]):
+                    shift = 2.0 * math.pi * turns[k]
+                    viol = 0.0
+                    for s in range(S):
+                        v = out[m, s, j] + shift
+                        d = max(lower[j] - v, 0.0) + max(v - upper[j], 0.0)
+                        viol += d * d
+                    key = viol * 1e6 + abs(mean + shift - mid) * 1e-6
+                    if key < best_key:
+                        best, best_key = k, key
+            shift = 2.0 * math.pi * turns[best]
+            for s in range(S):
+                out[m, s, j] += shift
 
 
 def limit_violation(q: Array, lower: Array, upper: Array) -> Array:

@@ -15,7 +15,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import math
+
 import numpy as np
+from numba import njit
 
 from engine.transforms import Array, skew
 
@@ -44,22 +47,16 @@ class SerialChain:
         With Rodrigues' formula Rot(a, q) = I + sin q [a]x + (1 - cos q) [a]x^2, the joint's
         placement times its rotation is ``origin @ Rot = A + sin q B + (1 - cos q) C`` with
         constant 4x4 matrices A, B, C per joint (:meth:`_rodrigues_terms`), so each joint
-        costs one product with the frame before it.
+        costs one product with the frame before it. One compiled loop over the samples.
         """
         q = np.asarray(q, dtype=float)
         n = self.n_joints
         lead = q.shape[:-1]
         A, B, C = self._rodrigues_terms()
-        out = np.empty(lead + (n + 2, 4, 4))
-        out[..., 0, :, :] = np.eye(4)
-        s, c = np.sin(q)[..., None, None], 1.0 - np.cos(q)[..., None, None]
-        current = A[0] + s[..., 0, :, :] * B[0] + c[..., 0, :, :] * C[0]
-        out[..., 1, :, :] = current
-        for i in range(1, n):
-            current = current @ (A[i] + s[..., i, :, :] * B[i] + c[..., i, :, :] * C[i])
-            out[..., i + 1, :, :] = current
-        out[..., n + 1, :, :] = current @ self.flange
-        return out
+        flat = np.ascontiguousarray(q.reshape(-1, n))
+        out = np.empty((flat.shape[0], n + 2, 4, 4))
+        _frames(flat, A, B, C, np.array(self.flange, dtype=float), out)
+        return out.reshape(lead + (n + 2, 4, 4))
 
     def _rodrigues_terms(self) -> tuple[Array, Array, Array]:
         """``(n, 4, 4)`` each: origin, origin @ [a]x and origin @ [a]x^2 (rotation block only)."""
@@ -109,3 +106,47 @@ def manipulability_measure(J: Array) -> Array:
     if J.shape[-1] == J.shape[-2]:
         return np.abs(np.linalg.det(J))
     return np.sqrt(np.maximum(np.linalg.det(J @ np.swapaxes(J, -1, -2)), 0.0))
+
+
+@njit(cache=True)
+def _frames(q: Array, A: Array, B: Array, C: Array, flange: Array,
+            out: Array) -> None:  # pragma: no cover - compiled; tested through frames
+    """:meth:`SerialChain.frames` of ``q (M, n)`` into ``out (M, n + 2, 4, 4)``: F_0 = I,
+    F_i = F_{i-1} (A_i + sin q_i B_i + (1 - cos q_i) C_i), tool0 = F_n flange. Every factor is
+    a rigid transform (B and C are zero outside the rotation block), so only the top three
+    rows are multiplied out."""
+    M, n = q.shape
+    cur = np.empty((3, 4))
+    nxt = np.empty((3, 4))
+    joint = np.empty((3, 4))
+    for m in range(M):
+        for r in range(3):
+            for c in range(4):
+                cur[r, c] = 1.0 if r == c else 0.0
+        for i in range(n + 1):
+            if i < n:
+                s, v = math.sin(q[m, i]), 1.0 - math.cos(q[m, i])
+                for r in range(3):
+                    for c in range(4):
+                        joint[r, c] = A[i, r, c] + s * B[i, r, c] + v * C[i, r, c]
+            else:
+                for r in range(3):
+                    for c in range(4):
+                        joint[r, c] = flange[r, c]
+            for r in range(3):
+                out[m, i, r, 0] = cur[r, 0]
+                out[m, i, r, 1] = cur[r, 1]
+                out[m, i, r, 2] = cur[r, 2]
+                out[m, i, r, 3] = cur[r, 3]
+                for c in range(4):
+                    nxt[r, c] = (cur[r, 0] * joint[0, c] + cur[r, 1] * joint[1, c]
+                                 + cur[r, 2] * joint[2, c])
+                nxt[r, 3] += cur[r, 3]
+            out[m, i, 3, 0] = out[m, i, 3, 1] = out[m, i, 3, 2] = 0.0
+            out[m, i, 3, 3] = 1.0
+            cur, nxt = nxt, cur
+        for r in range(3):
+            for c in range(4):
+                out[m, n + 1, r, c] = cur[r, c]
+        out[m, n + 1, 3, 0] = out[m, n + 1, 3, 1] = out[m, n + 1, 3, 2] = 0.0
+        out[m, n + 1, 3, 3] = 1.0

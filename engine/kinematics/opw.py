@@ -12,10 +12,12 @@ whose parameter files ship in the ROS-I support packages (``opw_parameters_*.yam
 * controller joint values ``q`` and the paper's angles ``theta`` are related per joint by
   ``theta = q * sign - offset``, i.e. ``q = (theta + offset) * sign``.
 
-Here the eight solutions are computed for a whole stack of poses at once (numpy, no loop over
-samples), one branch per call, which is what the placement optimiser evaluates (DESIGN.md). The
-wrist angles are taken as ZYZ Euler angles of ``R_0c^T R`` rather than the paper's acos form so
-that theta5 stays accurate near the wrist singularity.
+Here a whole stack of poses is solved per call, one branch for all or one per pose, which is what
+the placement optimiser evaluates (DESIGN.md). The closed form runs as one compiled loop over the
+poses (numba): the optimiser's calls are small batches, where a numpy formulation pays tens of
+microseconds per array operation. The wrist angles are taken as ZYZ Euler angles of
+``R_0c^T R`` rather than the paper's acos form so that theta5 stays accurate near the wrist
+singularity.
 """
 
 from __future__ import annotations
@@ -25,6 +27,7 @@ from dataclasses import dataclass
 from itertools import product
 
 import numpy as np
+from numba import njit
 
 from engine.kinematics.chain import SerialChain
 from engine.transforms import Array, axis_angle_to_matrix, homogeneous, rot_y, rot_z
@@ -126,8 +129,8 @@ class AnalyticBranches:
         raise NotImplementedError
 
 
-def branch_bits(branch: int | Array, n: int) -> tuple[Array, Array, Array]:
-    """Bits 0, 1 and 2 of ``branch`` (one for all ``n`` poses, or one per pose) as booleans.
+def branch_indices(branch: int | Array, n: int) -> Array:
+    """``branch`` (one for all ``n`` poses, or one per pose) as ``(n,)`` int64 indices.
 
     Raises:
         ValueError: a branch outside 0..7, or a per-pose array of the wrong length.
@@ -138,7 +141,12 @@ def branch_bits(branch: int | Array, n: int) -> tuple[Array, Array, Array]:
     if np.any((b < 0) | (b >= 8)):
         bad = int(np.ravel(b)[np.flatnonzero((np.ravel(b) < 0) | (np.ravel(b) >= 8))[0]])
         raise ValueError(f"branch {bad} out of range; branches are 0..7")
-    b = b.astype(np.int64)
+    return np.array(np.broadcast_to(b, (n,)), dtype=np.int64)  # a copy: writeable, contiguous
+
+
+def branch_bits(branch: int | Array, n: int) -> tuple[Array, Array, Array]:
+    """Bits 0, 1 and 2 of ``branch`` (see :func:`branch_indices`) as booleans ``(n,)``."""
+    b = branch_indices(branch, n)
     return (b & 1) != 0, (b & 2) != 0, (b & 4) != 0
 
 
@@ -236,6 +244,9 @@ class OPWSolver(AnalyticBranches):
         self.upper = np.asarray(upper, dtype=float)
         self._sign = np.asarray(params.sign_corrections, dtype=float)
         self._offset = np.asarray(params.offsets, dtype=float)
+        # Floats whatever the parameter file wrote (one compiled signature for every arm).
+        self._lengths = tuple(float(v) for v in (params.a1, params.a2, params.b, params.c1,
+                                                 params.c2, params.c3, params.c4))
 
     def solve(self, T: Array, branch: int | Array, seed: Array | None = None) -> tuple[Array, Array]:
         """One branch of the IK for poses ``T (N, 4, 4)`` of tool0 in the base frame.
@@ -254,78 +265,12 @@ class OPWSolver(AnalyticBranches):
             wrist centre lies inside the ``|b|`` cylinder about axis 1; 0 where reachable.
         """
         p = self.params
-        T = np.asarray(T, dtype=float).reshape(-1, 4, 4)
-        elbow_down, back, flip = branch_bits(branch, T.shape[0])
-        R = T[:, :3, :3]
-        C = T[:, :3, 3] - p.c4 * R[:, :, 2]
-
-        r2 = C[:, 0] ** 2 + C[:, 1] ** 2 - p.b * p.b
-        # Wrist centre inside the b-cylinder about axis 1: no shoulder angle reaches it.
-        cyl_excess = np.sqrt(np.maximum(-r2, 0.0))
-        nx1 = np.sqrt(np.maximum(r2, 0.0)) - p.a1
-        tmp1 = np.arctan2(C[:, 1], C[:, 0])
-        tmp2 = np.arctan2(p.b, nx1 + p.a1)
-        dz = C[:, 2] - p.c1
-        kappa2 = p.a2 * p.a2 + p.c3 * p.c3
-        k = np.sqrt(kappa2)
-        t1 = np.where(back, tmp1 + tmp2 - np.pi, tmp1 - tmp2)
-        reach_x = np.where(back, nx1 + 2.0 * p.a1, nx1)
-        sgn_x = np.where(back, -1.0, 1.0)
-        s_sq = reach_x * reach_x + dz * dz
-        s = np.sqrt(s_sq)
-        residual = cyl_excess + np.maximum(s - (p.c2 + k), 0.0) + np.maximum(abs(p.c2 - k) - s, 0.0)
-
-        with np.errstate(invalid="ignore", divide="ignore"):
-            cos2 = np.clip((s_sq + p.c2 * p.c2 - kappa2) / (2.0 * s * p.c2), -1.0, 1.0)
-            cos3 = np.clip((s_sq - p.c2 * p.c2 - kappa2) / (2.0 * p.c2 * k), -1.0, 1.0)
-        cos2 = np.where(np.isfinite(cos2), cos2, 1.0)
-        a2_ = np.arccos(cos2)
-        a3_ = np.arccos(cos3)
-        phi = np.arctan2(p.a2, p.c3)
-        base2 = sgn_x * np.arctan2(reach_x, dz)
-        # opw_kinematics pairs -acos(theta2) with +acos(theta3) in its solutions i / iii.
-        t2 = np.where(elbow_down, base2 + a2_, base2 - a2_)
-        t3 = np.where(elbow_down, -a3_, a3_) - phi
-
-        # Wrist: R_ce = (Rz(t1) Ry(t2 + t3))^T R = Rz(t4) Ry(t5) Rz(t6) (ZYZ Euler angles).
-        s1, c1 = np.sin(t1), np.cos(t1)
-        t23 = t2 + t3
-        s23, c23 = np.sin(t23), np.cos(t23)
-        # Rows of R_0c^T: x_c = (c1 c23, s1 c23, -s23), y_c = (-s1, c1, 0), z_c = (c1 s23, s1 s23, c23);
-        # the dot products with the columns of R are written out (no stacks of 3-vectors).
-        c1c23, s1c23, c1s23, s1s23 = c1 * c23, s1 * c23, c1 * s23, s1 * s23
-
-        def dot_x(col: Array) -> Array:
-            return c1c23 * col[:, 0] + s1c23 * col[:, 1] - s23 * col[:, 2]
-
-        def dot_y(col: Array) -> Array:
-            return c1 * col[:, 1] - s1 * col[:, 0]
-
-        def dot_z(col: Array) -> Array:
-            return c1s23 * col[:, 0] + s1s23 * col[:, 1] + c23 * col[:, 2]
-
-        Rx_, Ry_, Rz_ = R[:, :, 0], R[:, :, 1], R[:, :, 2]
-        m02, m12, m22 = dot_x(Rz_), dot_y(Rz_), dot_z(Rz_)
-        m20, m21 = dot_z(Rx_), dot_z(Ry_)
-        t5 = np.arctan2(np.hypot(m02, m12), m22)
-        t4 = np.arctan2(m12, m02)
-        t6 = np.arctan2(m21, -m20)
-        # At the wrist singularity only t4 + t6 (t5 = 0) or t6 - t4 (t5 = pi) is defined: t4 = 0.
-        singular = np.hypot(m02, m12) < 1e-12
-        if np.any(singular):
-            m00, m10, m11 = dot_x(Rx_), dot_y(Rx_), dot_y(Ry_)
-            t6_sing = np.where(m22 > 0, np.arctan2(m10, m00), np.arctan2(m10, m11))
-            t4 = np.where(singular, 0.0, t4)
-            t6 = np.where(singular, t6_sing, t6)
-        t4 = np.where(flip, t4 + np.pi, t4)
-        t5 = np.where(flip, -t5, t5)
-        t6 = np.where(flip, t6 - np.pi, t6)
-
-        theta = np.stack([t1, t2, t3, t4, t5, t6], axis=-1)
-        q = wrap_to_pi((theta + self._offset) * self._sign)
-        # Rounding at exactly reachable poses (|cos| = 1 + 1e-16) is not a lack of reach.
-        residual = np.maximum(residual - REACH_TOL, 0.0)
-        q[residual > 0.0] = np.nan
+        T = np.ascontiguousarray(T, dtype=float).reshape(-1, 4, 4)
+        N = T.shape[0]
+        q = np.empty((N, 6))
+        residual = np.empty(N)
+        _opw_solve(T, branch_indices(branch, N), *self._lengths, self._offset, self._sign,
+                   REACH_TOL, q, residual)
         return q, residual
 
     def branch_of(self, q: Array) -> Array:
@@ -371,3 +316,83 @@ class OPWSolver(AnalyticBranches):
         sols = [self.solve(np.asarray(T)[None], b)[0][0] for b in range(8)]
         finite = np.array([s for s in sols if np.all(np.isfinite(s))]).reshape(-1, 6)
         return turn_copies_within_limits(finite, self.lower, self.upper)
+
+
+@njit(cache=True, inline="always")
+def _wrap(w: float) -> float:
+    """One angle of :func:`wrap_to_pi`."""
+    w = w - TWO_PI * np.rint(w * (1.0 / TWO_PI))
+    if w > math.pi:
+        w -= TWO_PI
+    if w <= -math.pi:
+        w += TWO_PI
+    return w
+
+
+@njit(cache=True)
+def _opw_solve(T: Array, branch: Array, a1: float, a2: float, b: float, c1: float, c2: float,
+               c3: float, c4: float, offset: Array, sign: Array, reach_tol: float, q: Array,
+               residual: Array) -> None:  # pragma: no cover - compiled; tested through solve
+    """:meth:`OPWSolver.solve` for poses ``T (N, 4, 4)`` and ``branch (N,)``, into ``q (N, 6)``
+    and ``residual (N,)``: the equations of its docstring, pose by pose."""
+    kappa2 = a2 * a2 + c3 * c3
+    k = math.sqrt(kappa2)
+    phi = math.atan2(a2, c3)
+    theta = np.empty(6)
+    for i in range(T.shape[0]):
+        elbow_down, back, flip = (branch[i] & 1) != 0, (branch[i] & 2) != 0, (branch[i] & 4) != 0
+        r00, r01, r02 = T[i, 0, 0], T[i, 0, 1], T[i, 0, 2]
+        r10, r11, r12 = T[i, 1, 0], T[i, 1, 1], T[i, 1, 2]
+        r20, r21, r22 = T[i, 2, 0], T[i, 2, 1], T[i, 2, 2]
+        # Wrist centre C = p - c4 R e_z.
+        cx, cy, cz = T[i, 0, 3] - c4 * r02, T[i, 1, 3] - c4 * r12, T[i, 2, 3] - c4 * r22
+        r2 = cx * cx + cy * cy - b * b
+        # Wrist centre inside the b-cylinder about axis 1: no shoulder angle reaches it.
+        cyl_excess = math.sqrt(max(-r2, 0.0))
+        nx1 = math.sqrt(max(r2, 0.0)) - a1
+        tmp1 = math.atan2(cy, cx)
+        tmp2 = math.atan2(b, nx1 + a1)
+        dz = cz - c1
+        if back:
+            t1, reach_x, sgn_x = tmp1 + tmp2 - math.pi, nx1 + 2.0 * a1, -1.0
+        else:
+            t1, reach_x, sgn_x = tmp1 - tmp2, nx1, 1.0
+        s_sq = reach_x * reach_x + dz * dz
+        s = math.sqrt(s_sq)
+        res = cyl_excess + max(s - (c2 + k), 0.0) + max(abs(c2 - k) - s, 0.0)
+        den = 2.0 * s * c2
+        cos2 = min(max((s_sq + c2 * c2 - kappa2) / den, -1.0), 1.0) if den != 0.0 else 1.0
+        cos3 = min(max((s_sq - c2 * c2 - kappa2) / (2.0 * c2 * k), -1.0), 1.0)
+        base2 = sgn_x * math.atan2(reach_x, dz)
+        # opw_kinematics pairs -acos(theta2) with +acos(theta3) in its solutions i / iii.
+        if elbow_down:
+            t2, t3 = base2 + math.acos(cos2), -math.acos(cos3) - phi
+        else:
+            t2, t3 = base2 - math.acos(cos2), math.acos(cos3) - phi
+        # Wrist: R_ce = (Rz(t1) Ry(t2 + t3))^T R = Rz(t4) Ry(t5) Rz(t6) (ZYZ Euler angles), with
+        # the rows of R_0c^T x_c = (c1 c23, s1 c23, -s23), y_c = (-s1, c1, 0),
+        # z_c = (c1 s23, s1 s23, c23).
+        s1, co1 = math.sin(t1), math.cos(t1)
+        s23, c23 = math.sin(t2 + t3), math.cos(t2 + t3)
+        m02 = co1 * c23 * r02 + s1 * c23 * r12 - s23 * r22
+        m12 = co1 * r12 - s1 * r02
+        m22 = co1 * s23 * r02 + s1 * s23 * r12 + c23 * r22
+        m20 = co1 * s23 * r00 + s1 * s23 * r10 + c23 * r20
+        m21 = co1 * s23 * r01 + s1 * s23 * r11 + c23 * r21
+        t5 = math.atan2(math.hypot(m02, m12), m22)
+        if math.hypot(m02, m12) < 1e-12:
+            # At the wrist singularity only t4 + t6 (t5 = 0) or t6 - t4 (t5 = pi) is defined.
+            m00 = co1 * c23 * r00 + s1 * c23 * r10 - s23 * r20
+            m10, m11 = co1 * r10 - s1 * r00, co1 * r11 - s1 * r01
+            t4 = 0.0
+            t6 = math.atan2(m10, m00) if m22 > 0 else math.atan2(m10, m11)
+        else:
+            t4, t6 = math.atan2(m12, m02), math.atan2(m21, -m20)
+        if flip:
+            t4, t5, t6 = t4 + math.pi, -t5, t6 - math.pi
+        # Rounding at exactly reachable poses (|cos| = 1 + 1e-16) is not a lack of reach.
+        res = max(res - reach_tol, 0.0)
+        residual[i] = res
+        theta[0], theta[1], theta[2], theta[3], theta[4], theta[5] = t1, t2, t3, t4, t5, t6
+        for j in range(6):
+            q[i, j] = np.nan if res > 0.0 else _wrap((theta[j] + offset[j]) * sign[j])
