@@ -135,6 +135,8 @@ def branch_indices(branch: int | Array, n: int) -> Array:
     Raises:
         ValueError: a branch outside 0..7, or a per-pose array of the wrong length.
     """
+    if isinstance(branch, (int, np.integer)) and 0 <= branch < 8:  # the common case, fast
+        return np.full(n, int(branch), dtype=np.int64)
     b = np.asarray(branch)
     if b.ndim and b.shape != (n,):
         raise ValueError(f"branch must be one index or one per pose ({n}), got shape {b.shape}")
@@ -319,8 +321,8 @@ class OPWSolver(AnalyticBranches):
 
 
 @njit(cache=True, inline="always")
-def _wrap(w: float) -> float:
-    """One angle of :func:`wrap_to_pi`."""
+def wrap_angle(w: float) -> float:
+    """One angle wrapped to (-pi, pi], as :func:`wrap_to_pi` (compiled, for the IK kernels)."""
     w = w - TWO_PI * np.rint(w * (1.0 / TWO_PI))
     if w > math.pi:
         w -= TWO_PI
@@ -395,4 +397,4 @@ def _opw_solve(T: Array, branch: Array, a1: float, a2: float, b: float, c1: floa
         residual[i] = res
         theta[0], theta[1], theta[2], theta[3], theta[4], theta[5] = t1, t2, t3, t4, t5, t6
         for j in range(6):
-            q[i, j] = np.nan if res > 0.0 else _wrap((theta[j] + offset[j]) * sign[j])
+            q[i, j] = np.nan if res > 0.0 else wrap_angle((theta[j] + offset[j]) * sign[j])

@@ -9,22 +9,26 @@ DH frame 6 is tool0 (DESIGN.md, REP-199).
 The closed form is the one of K. P. Hawkins, "Analytic inverse kinematics for the Universal Robots
 UR-5/UR-10 arms" (Georgia Tech, 2013) and R. S. Andersen, "Kinematics of a UR5" (Aalborg, 2018):
 theta1 from the wrist-1 centre, theta5 from the flange axis, theta6 from the orientation, then a
-planar 2R problem for theta2, theta3 and the remainder theta4. Here it is vectorised over poses.
+planar 2R problem for theta2, theta3 and the remainder theta4. Here a whole stack of poses is
+solved per call, as one compiled loop over the poses (numba), like the OPW solver: the optimiser's
+calls are small batches, where a numpy formulation pays tens of microseconds per array operation.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 from engine.kinematics.chain import SerialChain
 from engine.kinematics.opw import (
     AnalyticBranches,
-    branch_bits,
+    branch_indices,
     branch_of_solution,
     turn_copies_within_limits,
-    wrap_to_pi,
+    wrap_angle,
 )
 from engine.transforms import Array, homogeneous, rot_x, rot_z
 
@@ -109,6 +113,9 @@ class URSolver(AnalyticBranches):
         self.params = params
         self.lower = np.asarray(lower, dtype=float)
         self.upper = np.asarray(upper, dtype=float)
+        # Floats whatever the parameter file wrote (one compiled signature for every arm).
+        self._lengths = tuple(float(v) for v in (params.d1, params.a2, params.a3, params.d4,
+                                                 params.d5, params.d6))
 
     def solve(self, T: Array, branch: int | Array, seed: Array | None = None) -> tuple[Array, Array]:
         """One branch of the IK for tool0 poses ``T (N, 4, 4)`` in DH frame 0.
@@ -131,89 +138,13 @@ class URSolver(AnalyticBranches):
             (metres): ``max(d4 - r5, 0)`` + ``d6 * max(|cos theta5| - 1, 0)`` + how far ``L``
             lies outside ``[| |a2| - |a3| |, |a2| + |a3|]``; 0 where reachable.
         """
-        p = self.params
-        T = np.asarray(T, dtype=float).reshape(-1, 4, 4)
-        bit0, bit1, bit2 = branch_bits(branch, T.shape[0])
-        R = T[:, :3, :3]
-        pos = T[:, :3, 3]
-        elbow_sign = np.where(bit0, -1.0, 1.0)
-        shoulder_sign = np.where(bit1, -1.0, 1.0)
-        wrist_sign = np.where(bit2, -1.0, 1.0)
-
-        p5 = pos - p.d6 * R[:, :, 2]
-        r5 = np.hypot(p5[:, 0], p5[:, 1])
-        residual = np.maximum(p.d4 - r5, 0.0)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            cos_phi = np.clip(p.d4 / r5, -1.0, 1.0)
-        cos_phi = np.where(np.isfinite(cos_phi), cos_phi, 1.0)
-        t1 = np.arctan2(p5[:, 1], p5[:, 0]) + shoulder_sign * np.arccos(cos_phi) + np.pi / 2
-        s1, c1 = np.sin(t1), np.cos(t1)
-
-        c5_raw = (pos[:, 0] * s1 - pos[:, 1] * c1 - p.d4) / p.d6
-        residual = residual + p.d6 * np.maximum(np.abs(c5_raw) - 1.0, 0.0)
-        c5_clipped = np.clip(c5_raw, -1.0, 1.0)
-        z6 = R[:, :, 2]
-        # |sin t5| from the flange axis' component normal to y1: accurate near s5 = 0 unlike sqrt(1 - c5^2).
-        s5_abs = np.hypot(z6[:, 0] * c1 + z6[:, 1] * s1, z6[:, 2])
-        t5 = np.arctan2(wrist_sign * s5_abs, c5_clipped)
-        s5, c5 = np.sin(t5), np.cos(t5)
-
-        num = -R[:, 0, 1] * s1 + R[:, 1, 1] * c1
-        den = R[:, 0, 0] * s1 - R[:, 1, 0] * c1
-        sgn5 = np.where(s5 >= 0.0, 1.0, -1.0)
-        singular = np.abs(s5) < 1e-12
-        t6 = np.arctan2(sgn5 * num, sgn5 * den)
-        if np.any(singular):
-            # z6 is parallel to axes 2-4, so t6 only swings the wrist-2 offset d5 (along z4) about
-            # it, and with it the 2R distance L(phi)^2 = |w|^2 + d5^2 - 2 d5 |w| cos(phi) (w: the
-            # in-plane shoulder -> wrist-2 vector, phi: angle from w to z4). Take the phi that puts L
-            # nearest the middle of the 2R range: reachable whenever any phi is. z4 in flange
-            # coordinates is (-sin t6, -cos t6, 0) (R45 = Rz(t5) Rx(-pi/2), R56 = Rz(t6)).
-            y1 = np.stack([s1, -c1, np.zeros_like(s1)], axis=-1)
-            w = p5 - np.array([0.0, 0.0, p.d1])
-            w = w - np.einsum("ni,ni->n", w, y1)[:, None] * y1
-            wn = np.linalg.norm(w, axis=-1)
-            l_mid = 0.5 * ((abs(p.a2) + abs(p.a3)) + abs(abs(p.a2) - abs(p.a3)))
-            with np.errstate(invalid="ignore", divide="ignore"):
-                cos_phi5 = np.clip((wn * wn + p.d5 * p.d5 - l_mid * l_mid) / (2.0 * p.d5 * wn), -1.0, 1.0)
-                w_hat = w / wn[:, None]
-            ok = wn > 1e-9
-            cos_phi5 = np.where(ok, cos_phi5, 1.0)
-            w_hat = np.where(ok[:, None], w_hat, np.array([0.0, 0.0, 1.0]))
-            perp = np.cross(y1, w_hat)
-            sin_phi5 = np.sqrt(np.maximum(1.0 - cos_phi5 * cos_phi5, 0.0))
-            z4 = cos_phi5[:, None] * w_hat + (wrist_sign * sin_phi5)[:, None] * perp
-            v = np.einsum("nji,nj->ni", R, z4)
-            t6 = np.where(singular, np.arctan2(-v[:, 0], -v[:, 1]), t6)
-
-        # T14 = T01^-1 T T56^-1 T45^-1 without 4x4 products: from R45 = Rz(t5) Rx(-pi/2) and
-        # R56 = Rz(t6), frame 4's axes in the base are z4 = -s6 x6 - c6 y6 and
-        # x4 = c5 c6 x6 - c5 s6 y6 - s5 z6; its origin is o4 = p5 - d5 z4. Frame 1 is
-        # Rz(t1) Tz(d1) Rx(pi/2), so a base vector v reads (w0, w2, -w1) in it, w = Rz(-t1) v.
-        s6, c6 = np.sin(t6), np.cos(t6)
-        x6, y6 = R[:, :, 0], R[:, :, 1]
-        z4 = -s6[:, None] * x6 - c6[:, None] * y6
-        x4 = (c5 * c6)[:, None] * x6 - (c5 * s6)[:, None] * y6 - s5[:, None] * z6
-        o4 = p5 - p.d5 * z4
-        o4[:, 2] -= p.d1
-        px = c1 * o4[:, 0] + s1 * o4[:, 1]
-        py = o4[:, 2]
-        L2 = px * px + py * py
-        L = np.sqrt(L2)
-        la2, la3 = abs(p.a2), abs(p.a3)
-        residual = residual + np.maximum(L - (la2 + la3), 0.0) + np.maximum(abs(la2 - la3) - L, 0.0)
-        c3 = np.clip((L2 - p.a2 * p.a2 - p.a3 * p.a3) / (2.0 * p.a2 * p.a3), -1.0, 1.0)
-        t3 = elbow_sign * np.arccos(c3)
-        s3 = np.sin(t3)
-        t2 = np.arctan2(py, px) - np.arctan2(p.a3 * s3, p.a2 + p.a3 * np.cos(t3))
-        # R14 = Rz(t2 + t3 + t4) Rx(pi/2): its first column is (cos t234, sin t234, 0).
-        t234 = np.arctan2(x4[:, 2], c1 * x4[:, 0] + s1 * x4[:, 1])
-        t4 = t234 - t2 - t3
-
-        q = wrap_to_pi(np.stack([t1, t2, t3, t4, t5, t6], axis=-1))
-        # Rounding at exactly reachable poses (|cos| = 1 + 1e-16) is not a lack of reach.
-        residual = np.maximum(residual - REACH_TOL, 0.0)
-        q[residual > 0.0] = np.nan
+        T = np.ascontiguousarray(T, dtype=float).reshape(-1, 4, 4)
+        if not T.flags.writeable:  # a read-only array would be a second compiled signature
+            T = T.copy()
+        N = T.shape[0]
+        q = np.empty((N, 6))
+        residual = np.empty(N)
+        _ur_solve(T, branch_indices(branch, N), *self._lengths, REACH_TOL, q, residual)
         return q, residual
 
     def branch_of(self, q: Array) -> Array:
@@ -242,3 +173,98 @@ class URSolver(AnalyticBranches):
         sols = [self.solve(np.asarray(T)[None], b)[0][0] for b in range(8)]
         finite = np.array([s for s in sols if np.all(np.isfinite(s))]).reshape(-1, 6)
         return turn_copies_within_limits(finite, self.lower, self.upper)
+
+
+@njit(cache=True)
+def _ur_solve(T: Array, branch: Array, d1: float, a2: float, a3: float, d4: float, d5: float,
+              d6: float, reach_tol: float, q: Array,
+              residual: Array) -> None:  # pragma: no cover - compiled; tested through solve
+    """:meth:`URSolver.solve` for poses ``T (N, 4, 4)`` and ``branch (N,)``, into ``q (N, 6)``
+    and ``residual (N,)``: the equations of its docstring, pose by pose."""
+    la2, la3 = abs(a2), abs(a3)
+    l_mid = 0.5 * ((la2 + la3) + abs(la2 - la3))
+    theta = np.empty(6)
+    for i in range(T.shape[0]):
+        elbow_sign = -1.0 if (branch[i] & 1) != 0 else 1.0
+        shoulder_sign = -1.0 if (branch[i] & 2) != 0 else 1.0
+        wrist_sign = -1.0 if (branch[i] & 4) != 0 else 1.0
+        r00, r01, r02 = T[i, 0, 0], T[i, 0, 1], T[i, 0, 2]
+        r10, r11, r12 = T[i, 1, 0], T[i, 1, 1], T[i, 1, 2]
+        r20, r21, r22 = T[i, 2, 0], T[i, 2, 1], T[i, 2, 2]
+        px, py, pz = T[i, 0, 3], T[i, 1, 3], T[i, 2, 3]
+
+        # Wrist-1 centre p5 = p - d6 z6.
+        p5x, p5y, p5z = px - d6 * r02, py - d6 * r12, pz - d6 * r22
+        r5 = math.hypot(p5x, p5y)
+        res = max(d4 - r5, 0.0)
+        cos_phi = min(max(d4 / r5, -1.0), 1.0) if r5 > 0.0 else 1.0
+        t1 = math.atan2(p5y, p5x) + shoulder_sign * math.acos(cos_phi) + math.pi / 2
+        s1, c1 = math.sin(t1), math.cos(t1)
+
+        c5_raw = (px * s1 - py * c1 - d4) / d6
+        res = res + d6 * max(abs(c5_raw) - 1.0, 0.0)
+        c5_clipped = min(max(c5_raw, -1.0), 1.0)
+        # |sin t5| from the flange axis' component normal to y1: accurate near s5 = 0 unlike sqrt(1 - c5^2).
+        s5_abs = math.hypot(r02 * c1 + r12 * s1, r22)
+        t5 = math.atan2(wrist_sign * s5_abs, c5_clipped)
+        s5, c5 = math.sin(t5), math.cos(t5)
+
+        if abs(s5) < 1e-12:
+            # z6 is parallel to axes 2-4, so t6 only swings the wrist-2 offset d5 (along z4) about
+            # it, and with it the 2R distance L(phi)^2 = |w|^2 + d5^2 - 2 d5 |w| cos(phi) (w: the
+            # in-plane shoulder -> wrist-2 vector, phi: angle from w to z4). Take the phi that puts L
+            # nearest the middle of the 2R range: reachable whenever any phi is. z4 in flange
+            # coordinates is (-sin t6, -cos t6, 0) (R45 = Rz(t5) Rx(-pi/2), R56 = Rz(t6)).
+            y0, y1, y2 = s1, -c1, 0.0
+            w0, w1, w2 = p5x, p5y, p5z - d1
+            wy = w0 * y0 + w1 * y1 + w2 * y2
+            w0, w1, w2 = w0 - wy * y0, w1 - wy * y1, w2 - wy * y2
+            wn = math.sqrt(w0 * w0 + w1 * w1 + w2 * w2)
+            if wn > 1e-9:
+                cos_phi5 = min(max((wn * wn + d5 * d5 - l_mid * l_mid) / (2.0 * d5 * wn), -1.0), 1.0)
+                h0, h1, h2 = w0 / wn, w1 / wn, w2 / wn
+            else:
+                cos_phi5, h0, h1, h2 = 1.0, 0.0, 0.0, 1.0
+            # perp = y1 x w_hat.
+            n0, n1, n2 = y1 * h2 - y2 * h1, y2 * h0 - y0 * h2, y0 * h1 - y1 * h0
+            sin_phi5 = math.sqrt(max(1.0 - cos_phi5 * cos_phi5, 0.0))
+            ws = wrist_sign * sin_phi5
+            z0, z1, z2 = cos_phi5 * h0 + ws * n0, cos_phi5 * h1 + ws * n1, cos_phi5 * h2 + ws * n2
+            # v = R^T z4.
+            v0 = r00 * z0 + r10 * z1 + r20 * z2
+            v1 = r01 * z0 + r11 * z1 + r21 * z2
+            t6 = math.atan2(-v0, -v1)
+        else:
+            sgn5 = 1.0 if s5 >= 0.0 else -1.0
+            t6 = math.atan2(sgn5 * (-r01 * s1 + r11 * c1), sgn5 * (r00 * s1 - r10 * c1))
+
+        # T14 = T01^-1 T T56^-1 T45^-1 without 4x4 products: from R45 = Rz(t5) Rx(-pi/2) and
+        # R56 = Rz(t6), frame 4's axes in the base are z4 = -s6 x6 - c6 y6 and
+        # x4 = c5 c6 x6 - c5 s6 y6 - s5 z6; its origin is o4 = p5 - d5 z4. Frame 1 is
+        # Rz(t1) Tz(d1) Rx(pi/2), so a base vector v reads (w0, w2, -w1) in it, w = Rz(-t1) v.
+        s6, c6 = math.sin(t6), math.cos(t6)
+        z40, z41, z42 = -s6 * r00 - c6 * r01, -s6 * r10 - c6 * r11, -s6 * r20 - c6 * r21
+        c5c6, c5s6 = c5 * c6, c5 * s6
+        x40 = c5c6 * r00 - c5s6 * r01 - s5 * r02
+        x41 = c5c6 * r10 - c5s6 * r11 - s5 * r12
+        x42 = c5c6 * r20 - c5s6 * r21 - s5 * r22
+        o40, o41, o42 = p5x - d5 * z40, p5y - d5 * z41, (p5z - d5 * z42) - d1
+        lx = c1 * o40 + s1 * o41
+        ly = o42
+        L2 = lx * lx + ly * ly
+        L = math.sqrt(L2)
+        res = res + max(L - (la2 + la3), 0.0) + max(abs(la2 - la3) - L, 0.0)
+        c3 = min(max((L2 - a2 * a2 - a3 * a3) / (2.0 * a2 * a3), -1.0), 1.0)
+        t3 = elbow_sign * math.acos(c3)
+        s3 = math.sin(t3)
+        t2 = math.atan2(ly, lx) - math.atan2(a3 * s3, a2 + a3 * math.cos(t3))
+        # R14 = Rz(t2 + t3 + t4) Rx(pi/2): its first column is (cos t234, sin t234, 0).
+        t234 = math.atan2(x42, c1 * x40 + s1 * x41)
+        t4 = t234 - t2 - t3
+
+        # Rounding at exactly reachable poses (|cos| = 1 + 1e-16) is not a lack of reach.
+        res = max(res - reach_tol, 0.0)
+        residual[i] = res
+        theta[0], theta[1], theta[2], theta[3], theta[4], theta[5] = t1, t2, t3, t4, t5, t6
+        for j in range(6):
+            q[i, j] = np.nan if res > 0.0 else wrap_angle(theta[j])

@@ -144,6 +144,25 @@ def test_ur_chain_equals_dh_forward(robot_id: str) -> None:
     assert np.max(np.abs(m.chain.forward(q) - ur_forward(catalog_entry(robot_id).params, q))) < 1e-12
 
 
+@pytest.mark.parametrize("robot_id", [r for r in robot_ids() if isinstance(catalog_entry(r).params, URParameters)])
+def test_ur_wrist_singular_poses_are_solved_by_the_singular_branch(robot_id: str) -> None:
+    """theta5 = 0 or pi: theta6 is free and the solver picks it (wrist-2 offset mid-range); for
+    each pose the four branches with its shoulder land there and reproduce it."""
+    m = load_robot(robot_id)
+    q = _random_q(robot_id, n=60, seed=17)
+    q[::2, 4], q[1::2, 4] = 0.0, np.pi
+    T = m.chain.forward(q)
+    singular_solutions = np.zeros(len(q), dtype=int)
+    for b in range(8):
+        qb, residual = m.ik.solve(T, b)
+        ok = np.all(np.isfinite(qb), axis=-1)
+        assert np.all(residual[ok] == 0.0)
+        singular_solutions += ok & (np.abs(np.sin(qb[:, 4])) < 1e-12)
+        dp, dr = pose_error(m.chain.forward(qb[ok]), T[ok])
+        assert dp.max(initial=0.0) < 1e-9 and dr.max(initial=0.0) < 1e-9
+    assert np.all(singular_solutions == 4)
+
+
 def test_opw_kinematics_published_irb2400_home_pose() -> None:
     """opw_kinematics' IRB 2400 at q = 0: wrist centre (a1 + c3, 0, c1 + c2 - a2) ahead, flange c4 on."""
     p = catalog_entry("abb_irb2400").params
