@@ -143,7 +143,8 @@ class TimedObjective:
     def __call__(self, Z: np.ndarray) -> np.ndarray:
         """F for rows ``Z (B, n_free + 1)`` (free variables, branch position): ``(B,)``.
 
-        The rows are evaluated in one batch per branch (``evaluate`` holds one branch).
+        The rows are evaluated in one batch, each on its own branch (as the engine's
+        screening does).
         """
         now = self.elapsed()
         self._checkpoint(now)
@@ -151,16 +152,10 @@ class TimedObjective:
             raise BudgetExhausted
         Z = np.atleast_2d(Z)
         which = np.clip(np.rint(Z[:, -1]), 0, len(self.branches) - 1).astype(int)
-        F = np.empty(len(Z))
-        f_m = np.empty(len(Z))
-        pen = np.empty(len(Z))
-        ok = np.empty(len(Z), dtype=bool)
-        for k in np.unique(which):
-            rows = which == k
-            ev = evaluate(self.problem, self.problem.variables.expand(Z[rows, :-1]),
-                          self.branches[k])
-            F[rows], f_m[rows], pen[rows] = ev.total(self.beta), ev.f_m, ev.penalty
-            ok[rows] = ev.satisfied(self.problem.safe_distance)
+        ev = evaluate(self.problem, self.problem.variables.expand(Z[:, :-1]),
+                      np.asarray(self.branches)[which])
+        F, f_m, pen = ev.total(self.beta), ev.f_m, ev.penalty
+        ok = ev.satisfied(self.problem.safe_distance)
         self.evaluations += len(Z)
         i = int(np.argmin(F))
         if F[i] < self.best_F:

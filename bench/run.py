@@ -7,7 +7,8 @@ a. engine: median wall time of ``engine.solve(problem)`` over ``--repeats`` runs
 b. scipy's ``differential_evolution`` on the SAME problem and objective: every IK branch the
    engine searches (an integer variable, ``integrality``), ``F(z, b) = evaluate(problem,
    expand(z), b).total(beta)`` with the engine's final beta, over the box of
-   :func:`bench.common.search_bounds`, vectorised (one batch per branch per generation),
+   :func:`bench.common.search_bounds`, vectorised (one batch per generation, each row on its
+   own branch), BLAS single-threaded as in ``engine.solve``,
    seeded, no polish. Reported: the time it first reaches the engine's F (to 0.1 %: "the same
    objective"; and, looser, to 1 %), the ratio of that time to the engine's median time, and its
    best F when its budget ends (``--de-factor`` times the engine's time, capped at ``--de-cap``
@@ -40,19 +41,19 @@ from pathlib import Path
 
 import numpy as np
 from scipy.optimize import differential_evolution
+from threadpoolctl import threadpool_limits
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from bench.common import (  # noqa: E402
-    BENCH,
     ROOT,
     BudgetExhausted,
     TimedObjective,
     job_names,
-    write_section,
     load_best_known,
     load_job,
     search_bounds,
+    write_section,
 )
 from engine import solve  # noqa: E402
 from engine.objective import evaluate  # noqa: E402
@@ -367,8 +368,9 @@ Columns:
   the largest gap over the engine's answers for seeds 0 to {args.seeds - 1} (the same job
   with another seed must not land in a worse optimum).
 - **DE t-match s**: the median over seeds 0 to {args.de_seeds - 1} of the seconds scipy
-  `differential_evolution` (vectorised, `updating='deferred'`, default popsize 15 x variables,
-  no polish) needs to first find a placement that meets
+  `differential_evolution` (vectorised: one evaluation of the whole generation, each row on
+  its own branch; `updating='deferred'`, default popsize 15 x variables, no polish; BLAS
+  single-threaded like the engine) needs to first find a placement that meets
   every constraint on the samples with f_m <= 1.001 x the engine's f_m ("the same objective", to
   0.1 %), minimising the same `F = f_m + beta P` (engine's final beta) over the free variables
   AND the IK branch (an integer variable: the engine searches every branch, so does DE);
@@ -439,12 +441,14 @@ def main(argv: list[str] | None = None) -> None:
     best = load_best_known()
     t0 = time.perf_counter()
     figs = []
-    for name in names:
-        print(f"{name}:", flush=True)
-        figs.append(bench_job(name, args.repeats, args.de_factor, args.de_cap, best,
-                              args.seeds, args.de_seeds))
-        print("  " + " | ".join(f"{h}: {c}" for h, c in zip(HEADER[5:], row(figs[-1])[5:])),
-              flush=True)
+    # The baselines run with BLAS single-threaded, as engine.solve runs the engine.
+    with threadpool_limits(limits=1, user_api="blas"):
+        for name in names:
+            print(f"{name}:", flush=True)
+            figs.append(bench_job(name, args.repeats, args.de_factor, args.de_cap, best,
+                                  args.seeds, args.de_seeds))
+            print("  " + " | ".join(f"{h}: {c}" for h, c in zip(HEADER[5:], row(figs[-1])[5:])),
+                  flush=True)
     total = time.perf_counter() - t0
     print()
     print(markdown_table([row(f) for f in figs]))

@@ -266,7 +266,6 @@ class OPWSolver(AnalyticBranches):
             ``(N,)`` in metres: how far ``s`` lies outside ``[|c2 - k|, c2 + k]`` plus how far the
             wrist centre lies inside the ``|b|`` cylinder about axis 1; 0 where reachable.
         """
-        p = self.params
         T = np.ascontiguousarray(T, dtype=float).reshape(-1, 4, 4)
         N = T.shape[0]
         q = np.empty((N, 6))
