@@ -33,8 +33,9 @@ from dataclasses import dataclass, fields
 from typing import Any
 
 import numpy as np
+from numba import njit
 
-from engine.joint_space import fill_gaps, fit_turns, limit_violation
+from engine.joint_space import fill_gaps, fit_turns
 from engine.kinematics.chain import manipulability_measure
 from engine.path import PathSamples
 from engine.problem import Problem
@@ -185,6 +186,55 @@ def _distances(problem: Problem, frames: Array, part_poses: Array, cutoff: float
     return d.reshape(B, S, -1)
 
 
+def _path_terms(q: Array, reachable: Array, residual: Array, det_j: Array, weights: Array,
+                lower: Array, upper: Array, margin: float,
+                floor: float) -> tuple[Array, Array, Array, Array]:
+    """f_m (eq. 10), f_reach and f_j (eq. 16) of ``(B, S)`` samples, and the worst joint-limit
+    violation per sample against the true limits (see :func:`evaluate`)."""
+    B, S, n = q.shape
+    out = np.empty((3, B))
+    true_viol = np.empty((B, S))
+    _path_terms_kernel(np.ascontiguousarray(q), np.ascontiguousarray(reachable),
+                       np.ascontiguousarray(residual), det_j.reshape(B, S),
+                       np.array(weights, dtype=float), np.array(lower, dtype=float),
+                       np.array(upper, dtype=float), float(margin), float(floor),
+                       REACH_SCALE_M, out, true_viol)
+    return out[0], out[1], out[2], true_viol
+
+
+@njit(cache=True)
+def _path_terms_kernel(q: Array, reachable: Array, residual: Array, det_j: Array,
+                       weights: Array, lower: Array, upper: Array, margin: float, floor: float,
+                       reach_scale: float, out: Array,
+                       true_viol: Array) -> None:  # pragma: no cover - compiled
+    """Per placement b: f_m = sum_s w_s / max(|det J|, floor) (out of reach: (1 + residual /
+    reach_scale) / floor), f_reach = sum_s w_s residual^2, f_j = sum_s w_s sum_l (violation of
+    the limits shrunk by margin)^2 where reachable; true_viol = the worst violation of the
+    true limits where reachable, else 0."""
+    B, S, n = q.shape
+    for b in range(B):
+        f_m = f_reach = f_j = 0.0
+        for s in range(S):
+            w = weights[s]
+            r = residual[b, s]
+            f_reach += w * r * r
+            if reachable[b, s]:
+                f_m += w / max(abs(det_j[b, s]), floor)
+                v2 = 0.0
+                worst = 0.0
+                for j in range(n):
+                    v = q[b, s, j]
+                    d = max(lower[j] + margin - v, 0.0) + max(v - (upper[j] - margin), 0.0)
+                    v2 += d * d
+                    worst = max(worst, max(lower[j] - v, 0.0) + max(v - upper[j], 0.0))
+                f_j += w * v2
+                true_viol[b, s] = worst
+            else:
+                f_m += w * (1.0 + r / reach_scale) / floor
+                true_viol[b, s] = 0.0
+        out[0, b], out[1, b], out[2, b] = f_m, f_reach, f_j
+
+
 def evaluate(
     problem: Problem,
     X: Array,
@@ -228,16 +278,9 @@ def evaluate(
     needs_frames = robot.det_jacobian is None or (problem.scene is not None and not stencils)
     frames = robot.chain.frames(q) if needs_frames else None
     det_j = signed_manipulability(problem, q, frames)
-    floor = 1e-3 * problem.det_ref
-    inv = 1.0 / np.maximum(np.abs(det_j), floor)
-    inv = np.where(reachable, inv, (1.0 + residual / REACH_SCALE_M) / floor)
-    f_m = np.sum(w * inv, axis=-1)
-    f_reach = np.sum(w * residual**2, axis=-1)
-
-    margin = settings.joint_margin
-    viol = limit_violation(q, robot.lower + margin, robot.upper - margin)
-    f_j = np.sum(w * np.where(reachable, np.sum(viol**2, axis=-1), 0.0), axis=-1)
-    true_viol = np.where(reachable, np.max(limit_violation(q, robot.lower, robot.upper), axis=-1), 0.0)
+    f_m, f_reach, f_j, true_viol = _path_terms(
+        q, reachable, residual, np.ascontiguousarray(det_j, dtype=float), s.weights,
+        robot.lower, robot.upper, settings.joint_margin, 1e-3 * problem.det_ref)
 
     clearance = None
     f_ca = np.zeros(B)

@@ -16,7 +16,7 @@ import numpy as np
 from engine.path import PathSamples, fine_sample_count, quadrature_samples
 from engine.placement import VARIABLES, PlacementVariables
 from engine.robots.model import RobotModel
-from engine.transforms import Array, inverse, placement_matrix
+from engine.transforms import Array, compose_all, inverse, placement_matrix
 
 if TYPE_CHECKING:
     from engine.collision import MovingShape, PartGeometry
@@ -105,7 +105,7 @@ class Problem:
         """
         s = self.samples if samples is None else samples
         P = self.part_poses(X) if part_poses is None else part_poses
-        return P[:, None] @ (s.poses @ self.tcp_inverse)[None]
+        return compose_all(P, s.poses @ self.tcp_inverse)
 
     def coarse(self, max_segments: int) -> Problem:
         """The same problem sampled on at most ``max_segments`` chords of the path.

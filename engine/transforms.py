@@ -12,6 +12,7 @@ Conventions (see DESIGN.md):
 from __future__ import annotations
 
 import numpy as np
+from numba import njit
 from numpy.typing import ArrayLike, NDArray
 
 Array = NDArray[np.float64]
@@ -222,3 +223,26 @@ def pose_error(A: ArrayLike, B: ArrayLike) -> tuple[Array, Array]:
     dp = np.linalg.norm(A[..., :3, 3] - B[..., :3, 3], axis=-1)
     _, angle = matrix_to_axis_angle(np.swapaxes(A[..., :3, :3], -1, -2) @ B[..., :3, :3])
     return dp, angle
+
+
+def compose_all(A: Array, C: Array) -> Array:
+    """``A[b] @ C[s]`` for every pair of rigid transforms ``A (B, 4, 4)`` and ``C (S, 4, 4)``:
+    ``(B, S, 4, 4)``. One compiled loop (only the top three rows are multiplied out)."""
+    A = np.ascontiguousarray(A, dtype=float).reshape(-1, 4, 4)
+    C = np.ascontiguousarray(C, dtype=float).reshape(-1, 4, 4)
+    out = np.empty((A.shape[0], C.shape[0], 4, 4))
+    _compose_all(A, C, out)
+    return out
+
+
+@njit(cache=True)
+def _compose_all(A: Array, C: Array, out: Array) -> None:  # pragma: no cover - compiled
+    for b in range(A.shape[0]):
+        for s in range(C.shape[0]):
+            for r in range(3):
+                for c in range(4):
+                    out[b, s, r, c] = (A[b, r, 0] * C[s, 0, c] + A[b, r, 1] * C[s, 1, c]
+                                       + A[b, r, 2] * C[s, 2, c])
+                out[b, s, r, 3] += A[b, r, 3]
+            out[b, s, 3, 0] = out[b, s, 3, 1] = out[b, s, 3, 2] = 0.0
+            out[b, s, 3, 3] = 1.0

@@ -304,13 +304,12 @@ class OPWSolver(AnalyticBranches):
         rounding (tests/engine/test_kinematics.py).
         """
         p = self.params
-        th = p.to_internal(q)
-        t2, t3, t5 = th[..., 1], th[..., 2], th[..., 4]
-        k = math.hypot(p.a2, p.c3)
-        phi = math.atan2(p.a2, p.c3)
-        shoulder = p.a1 + p.c2 * np.sin(t2) + k * np.sin(t2 + t3 + phi)
-        s = float(np.prod(p.sign_corrections))
-        return (-s * p.c2 * k) * np.sin(t3 + phi) * shoulder * np.sin(t5)
+        q = np.asarray(q, dtype=float)
+        flat = np.ascontiguousarray(q.reshape(-1, 6))
+        out = np.empty(flat.shape[0])
+        _opw_det(flat, self._offset, self._sign, p.a1, p.c2, math.hypot(p.a2, p.c3),
+                 math.atan2(p.a2, p.c3), float(np.prod(p.sign_corrections)), out)
+        return out.reshape(q.shape[:-1])
 
     def all_solutions(self, T: Array) -> Array:
         """Every branch's solution for one pose ``(4, 4)`` plus in-limit +-2 pi copies, ``(M, 6)``."""
@@ -397,3 +396,15 @@ def _opw_solve(T: Array, branch: Array, a1: float, a2: float, b: float, c1: floa
         theta[0], theta[1], theta[2], theta[3], theta[4], theta[5] = t1, t2, t3, t4, t5, t6
         for j in range(6):
             q[i, j] = np.nan if res > 0.0 else wrap_angle((theta[j] + offset[j]) * sign[j])
+
+
+@njit(cache=True)
+def _opw_det(q: Array, offset: Array, sign: Array, a1: float, c2: float, k: float, phi: float,
+             s: float, out: Array) -> None:  # pragma: no cover - compiled; tested through det_jacobian
+    """:meth:`OPWSolver.det_jacobian` of ``q (M, 6)`` into ``out (M,)``."""
+    for i in range(q.shape[0]):
+        t2 = q[i, 1] * sign[1] - offset[1]
+        t3 = q[i, 2] * sign[2] - offset[2]
+        t5 = q[i, 4] * sign[4] - offset[4]
+        shoulder = a1 + c2 * math.sin(t2) + k * math.sin(t2 + t3 + phi)
+        out[i] = (-s * c2 * k) * math.sin(t3 + phi) * shoulder * math.sin(t5)

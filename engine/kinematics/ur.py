@@ -163,10 +163,10 @@ class URSolver(AnalyticBranches):
         """
         p = self.params
         q = np.asarray(q, dtype=float)
-        t2, t3, t4, t5 = q[..., 1], q[..., 2], q[..., 3], q[..., 4]
-        t23 = t2 + t3
-        shoulder = p.a2 * np.cos(t2) + p.a3 * np.cos(t23) + p.d5 * np.sin(t23 + t4)
-        return (p.a2 * p.a3) * np.sin(t3) * np.sin(t5) * shoulder
+        flat = np.ascontiguousarray(q.reshape(-1, 6))
+        out = np.empty(flat.shape[0])
+        _ur_det(flat, float(p.a2), float(p.a3), float(p.d5), out)
+        return out.reshape(q.shape[:-1])
 
     def all_solutions(self, T: Array) -> Array:
         """Every branch's solution for one pose ``(4, 4)`` plus in-limit +-2 pi copies, ``(M, 6)``."""
@@ -268,3 +268,13 @@ def _ur_solve(T: Array, branch: Array, d1: float, a2: float, a3: float, d4: floa
         theta[0], theta[1], theta[2], theta[3], theta[4], theta[5] = t1, t2, t3, t4, t5, t6
         for j in range(6):
             q[i, j] = np.nan if res > 0.0 else wrap_angle(theta[j])
+
+
+@njit(cache=True)
+def _ur_det(q: Array, a2: float, a3: float, d5: float,
+            out: Array) -> None:  # pragma: no cover - compiled; tested through det_jacobian
+    """:meth:`URSolver.det_jacobian` of ``q (M, 6)`` into ``out (M,)``."""
+    for i in range(q.shape[0]):
+        t2, t3, t4, t5 = q[i, 1], q[i, 2], q[i, 3], q[i, 4]
+        shoulder = a2 * math.cos(t2) + a3 * math.cos(t2 + t3) + d5 * math.sin(t2 + t3 + t4)
+        out[i] = (a2 * a3) * math.sin(t3) * math.sin(t5) * shoulder
