@@ -191,7 +191,7 @@ def _path_terms(q: Array, reachable: Array, residual: Array, det_j: Array, weigh
                 floor: float) -> tuple[Array, Array, Array, Array]:
     """f_m (eq. 10), f_reach and f_j (eq. 16) of ``(B, S)`` samples, and the worst joint-limit
     violation per sample against the true limits (see :func:`evaluate`)."""
-    B, S, n = q.shape
+    B, S = q.shape[:2]
     out = np.empty((3, B))
     true_viol = np.empty((B, S))
     _path_terms_kernel(np.ascontiguousarray(q), np.ascontiguousarray(reachable),

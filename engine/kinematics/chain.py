@@ -13,9 +13,8 @@ call, which is what the optimiser's objective needs (DESIGN.md: batch the numpy 
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import math
+from dataclasses import dataclass
 
 import numpy as np
 from numba import njit
