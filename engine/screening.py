@@ -82,7 +82,8 @@ def screen_branches(
     ``keep`` is how many branches the caller continues: at the start and after every
     iteration, a branch whose penalised objective is more than ``DROP_FACTOR`` times the
     ``keep``-th best stops (it cannot be among those continued unless it gains that factor in
-    the few iterations left; its start was already the best of many candidates).
+    the few iterations left; its start was already the best of many candidates). Screening
+    ends when no more than ``keep`` branches are left running: the caller continues those.
 
     Returns one :class:`BranchOutcome` per branch, in the order given, evaluated on
     ``problem``'s samples (stage 0, at that branch's beta_0). At ``deadline``
@@ -138,6 +139,12 @@ def screen_branches(
         _drop_hopeless(state, keep)
         for it in range(iterations):
             running = [s for s in state if not s.done]
+            # Once no more branches run than the caller continues, the choice is made: the
+            # full SUMT takes them from here (more coarse iterations would only pre-optimise).
+            if len(running) <= keep < len(state):
+                for s in running:
+                    s.done = f"{len(running)} branches left for {keep} runs"
+                break
             if not running:
                 break
             directions = [_direction(s, lo, hi) for s in running]

@@ -84,7 +84,9 @@ def test_screening_descends_within_bounds_and_drops_hopeless_branches(bounded: P
     coarse = bounded.coarse(8)
     branches = tuple(range(8))
     starts = np.stack([X[0] for X in branch_initial_placements(coarse, branches, count=1)])
-    out = screen_branches(coarse, branches, starts, time.monotonic() + 60.0, 8, keep=2)
+    # Two of this cell's branches reach the seam (a wrist twin pair): with one run to choose,
+    # screening has to iterate on both.
+    out = screen_branches(coarse, branches, starts, time.monotonic() + 60.0, 8, keep=1)
     assert [o.branch for o in out] == list(branches)
     lo, hi = bounded.variables.lower, bounded.variables.upper
     for o, X0 in zip(out, starts):
@@ -94,14 +96,30 @@ def test_screening_descends_within_bounds_and_drops_hopeless_branches(bounded: P
         assert all(np.all(np.array(h.x) >= lo) and np.all(np.array(h.x) <= hi) for h in o.history)
         start = evaluate(coarse, X0[None], o.branch).total(o.beta)[0]
         assert o.evaluation.total(o.beta)[0] <= start
-    # Half of this robot's branches cannot reach the seam from the cell's bounds: their F is
-    # far above the two best, and they stop early.
+    # Most of this robot's branches cannot reach the seam from the cell's bounds: their F is
+    # far above the best, and they stop early.
     final = sorted(o.evaluation.total(o.beta)[0] for o in out)
     dropped = [o for o in out if "dropped" in o.message]
     assert dropped
+    assert max(o.iterations for o in out) > 0
     for o in dropped:
         assert o.iterations < 8
-        assert o.evaluation.total(o.beta)[0] > final[1]  # not among the two continued
+        assert o.evaluation.total(o.beta)[0] > final[0]  # not the one continued
+
+
+def test_screening_ends_when_no_more_branches_run_than_are_continued(bounded: Problem) -> None:
+    coarse = bounded.coarse(8)
+    branches = tuple(range(8))
+    starts = np.stack([X[0] for X in branch_initial_placements(coarse, branches, count=1)])
+    out = screen_branches(coarse, branches, starts, time.monotonic() + 60.0, 8, keep=2)
+    running = [o for o in out if "dropped" not in o.message]
+    assert len(running) == 2 and all("2 branches left for 2 runs" in o.message for o in running)
+    for o in out:  # nothing was iterated: every branch keeps its start
+        assert o.iterations == 0
+        np.testing.assert_array_equal(o.X, starts[o.branch])
+    # With more branches left than runs, it iterates.
+    out = screen_branches(coarse, (0, 4), starts[[0, 4]], time.monotonic() + 60.0, 8, keep=1)
+    assert all(o.iterations > 0 for o in out)
 
 
 def test_starts_skip_only_the_collision_round_of_branches_screening_drops(bounded: Problem) -> None:
