@@ -8,10 +8,13 @@ global state; the CLI and the service's workers call the same functions.
 
 from __future__ import annotations
 
+import functools
 import time
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
+    from threadpoolctl import ThreadpoolController
+
     from engine.problem import MeshResolver, Problem
     from engine.search import Solution
     from engine.sumt import ProgressCallback
@@ -27,12 +30,20 @@ def solve(problem: Problem, progress: ProgressCallback | None = None) -> Solutio
     job took 2.7 s with the default threads and 1.4 s with one, on this 2-core machine). The
     limit is scoped to the call and restored after it.
     """
-    from threadpoolctl import threadpool_limits
-
     from engine.search import solve_problem
 
-    with threadpool_limits(limits=1, user_api="blas"):
+    with _blas_threads().limit(limits=1, user_api="blas"):
         return solve_problem(problem, progress)
+
+
+@functools.cache
+def _blas_threads() -> ThreadpoolController:
+    """The process's thread pools (BLAS, OpenMP), found once: threadpoolctl scans the loaded
+    libraries when a controller is made, about 0.5 ms that a solve need not pay every time.
+    A cache of what the process has loaded, not state of the engine."""
+    from threadpoolctl import ThreadpoolController
+
+    return ThreadpoolController()
 
 
 def solve_job(

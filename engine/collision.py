@@ -741,7 +741,7 @@ class CollisionScene:
                 for i, (ni, mi, ei) in enumerate(zip(n.tolist(), m.tolist(), e.tolist())):
                     lb[ni, mi, ei] = self._query(fns[mi][ei], rel[i])
             env_idx = np.argmin(lb, axis=2)
-            env = np.take_along_axis(lb, env_idx[..., None], axis=2)[..., 0]
+            env = np.min(lb, axis=2)
 
         # ---- part ---------------------------------------------------------------------------
         part = np.full((N, M), math.inf)

@@ -30,7 +30,6 @@ Choices where the paper is loose (written down, as DESIGN.md asks):
 from __future__ import annotations
 
 from dataclasses import dataclass, fields
-from typing import Any
 
 import numpy as np
 from numba import njit
@@ -99,10 +98,11 @@ class Evaluation:
     def take(self, rows: np.ndarray | list[int]) -> Evaluation:
         """The evaluation of placements ``rows`` of the batch (in that order)."""
         idx = np.asarray(rows, dtype=np.int64)
-        picked: dict[str, Any] = {f.name: getattr(self, f.name) for f in fields(self)}
-        taken: dict[str, Any] = {k: None if v is None else v[idx] for k, v in picked.items()}
-        return Evaluation(**taken)
+        return Evaluation(*(None if v is None else v[idx]
+                            for v in (getattr(self, name) for name in _EVALUATION_FIELDS)))
 
+
+_EVALUATION_FIELDS: tuple[str, ...] = tuple(f.name for f in fields(Evaluation))
 
 Branches = int | np.ndarray
 """One IK branch for every placement of a batch, or one per placement ``(B,)``."""

@@ -9,6 +9,7 @@ search and comes back exactly (sec. 7.1.3). User inequalities bound it (eq. 22).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -36,15 +37,21 @@ class PlacementVariables:
     def unconstrained(cls) -> PlacementVariables:
         return cls(np.zeros(6, bool), np.zeros(6), np.full(6, -np.inf), np.full(6, np.inf))
 
-    @property
+    @cached_property
     def free(self) -> Array:
         """Indices of the searched variables."""
         return np.flatnonzero(~self.fixed)
 
+    @cached_property
+    def _base(self) -> Array:
+        """The fixed values, 0 for the searched variables."""
+        return np.where(self.fixed, self.values, 0.0)
+
     def expand(self, z: Array) -> Array:
         """Full ``(..., 6)`` placements from the searched variables ``(..., n_free)``."""
         z = np.asarray(z, dtype=float)
-        X = np.broadcast_to(np.where(self.fixed, self.values, 0.0), z.shape[:-1] + (6,)).copy()
+        X = np.empty(z.shape[:-1] + (6,))
+        X[...] = self._base
         X[..., self.free] = z
         return X
 
