@@ -23,6 +23,7 @@ below tolerance, when its line search fails twice, or after ``iterations`` accep
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass
 
@@ -63,8 +64,8 @@ class _Branch:
     evaluations: int = 0
     failures: int = 0
     done: str = ""
-    #: The evaluation (one row) at ``z``: of the stencil's base point that was accepted.
-    ev: Evaluation | None = None
+    #: The evaluation at ``z``: the batch and row of the stencil base point that was accepted.
+    ev: tuple[Evaluation, int] | None = None
 
 
 def screen_branches(
@@ -133,7 +134,7 @@ def screen_branches(
         s.f_m0, s.beta = float(f), float(b)
     F, G, ev0 = phi(state, first)
     for i, (s, f, g) in enumerate(zip(state, F, G)):
-        s.F, s.g, s.ev = float(f), g, ev0.take([i])
+        s.F, s.g, s.ev = float(f), g, (ev0, i)
     timed_out = False
     try:
         _drop_hopeless(state, keep)
@@ -164,7 +165,7 @@ def screen_branches(
                     slope = float(s.g @ step)
                     if np.isfinite(F_t[j]) and F_t[j] <= s.F + ARMIJO_C1 * slope:
                         _accept(s, trial[j], float(F_t[j]), G_t[j], lo, hi)
-                        s.ev = ev_t.take([j])
+                        s.ev = (ev_t, j)
                         history[s.branch].append(IterationRecord(
                             s.branch, 0, s.beta, s.iterations, variables.expand(s.z).tolist(),
                             s.F * s.f_m0, float(ev_t.f_m[j]), float(ev_t.penalty[j])))
@@ -194,8 +195,9 @@ def screen_branches(
         message = ("time limit reached" if timed_out else
                    f"screened: {s.iterations} iterations" + (f" ({s.done})" if s.done else ""))
         assert s.ev is not None
-        out.append(_outcome(problem, s.branch, variables.expand(s.z), s.ev, s.beta, s.iterations,
-                            s.evaluations, history[s.branch], message, timed_out))
+        ev, row = s.ev
+        out.append(_outcome(problem, s.branch, variables.expand(s.z), ev.take([row]), s.beta,
+                            s.iterations, s.evaluations, history[s.branch], message, timed_out))
     return out
 
 
@@ -238,13 +240,14 @@ def _accept(s: _Branch, z: Array, F: float, g: Array, lo: Array, hi: Array) -> N
     s.z, s.F, s.g = z, F, g
     s.iterations += 1
     s.failures = 0
-    if sy > 1e-12 * float(np.linalg.norm(step) * np.linalg.norm(dy)):
-        n = len(z)
-        if s.H is None:
-            s.H = np.eye(n) * (sy / float(dy @ dy))  # eq. 6.20
+    yy = float(dy @ dy)
+    if sy > 1e-12 * math.sqrt(float(step @ step) * yy):
+        H = np.eye(len(z)) * (sy / yy) if s.H is None else s.H  # eq. 6.20
         rho = 1.0 / sy
-        V = np.eye(n) - rho * np.outer(step, dy)
-        s.H = V @ s.H @ V.T + rho * np.outer(step, step)
+        # (I - rho s y^T) H (I - rho y s^T) + rho s s^T, multiplied out: one product H y.
+        Hy = H @ dy
+        s.H = (H - rho * (np.outer(step, Hy) + np.outer(Hy, step))
+               + (rho * rho * float(dy @ Hy) + rho) * np.outer(step, step))
     if float(np.max(np.abs(_projected(g, z, lo, hi)))) < GTOL:
         s.done = "gradient below tolerance"
     elif decrease <= FTOL * max(abs(F), 1.0):
