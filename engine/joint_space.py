@@ -13,8 +13,8 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
 
+from engine.compiled import kernel
 from engine.transforms import Array
 
 _TURNS = np.arange(-2, 3)
@@ -74,7 +74,7 @@ def fit_turns(q: Array, lower: Array, upper: Array) -> Array:
     return out.reshape(q.shape)
 
 
-@njit(cache=True)
+@kernel
 def _fit_turns(q: Array, lower: Array, upper: Array, turns: Array,
                out: Array) -> None:  # pragma: no cover - compiled; tested through fit_turns
     """:func:`fit_turns` of ``q (M, S, n)`` into ``out``: :func:`unwrap`, then the turn

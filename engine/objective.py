@@ -32,8 +32,8 @@ from __future__ import annotations
 from dataclasses import dataclass, fields
 
 import numpy as np
-from numba import njit
 
+from engine.compiled import kernel
 from engine.joint_space import fill_gaps, fit_turns
 from engine.kinematics.chain import manipulability_measure
 from engine.path import PathSamples
@@ -202,7 +202,7 @@ def _path_terms(q: Array, reachable: Array, residual: Array, det_j: Array, weigh
     return out[0], out[1], out[2], true_viol
 
 
-@njit(cache=True)
+@kernel
 def _path_terms_kernel(q: Array, reachable: Array, residual: Array, det_j: Array,
                        weights: Array, lower: Array, upper: Array, margin: float, floor: float,
                        reach_scale: float, out: Array,

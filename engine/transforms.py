@@ -12,8 +12,9 @@ Conventions (see DESIGN.md):
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
 from numpy.typing import ArrayLike, NDArray
+
+from engine.compiled import kernel
 
 Array = NDArray[np.float64]
 
@@ -235,7 +236,7 @@ def compose_all(A: Array, C: Array) -> Array:
     return out
 
 
-@njit(cache=True)
+@kernel
 def _compose_all(A: Array, C: Array, out: Array) -> None:  # pragma: no cover - compiled
     for b in range(A.shape[0]):
         for s in range(C.shape[0]):

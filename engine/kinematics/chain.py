@@ -17,8 +17,8 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit
 
+from engine.compiled import kernel
 from engine.transforms import Array, skew
 
 
@@ -107,7 +107,7 @@ def manipulability_measure(J: Array) -> Array:
     return np.sqrt(np.maximum(np.linalg.det(J @ np.swapaxes(J, -1, -2)), 0.0))
 
 
-@njit(cache=True)
+@kernel
 def _frames(q: Array, A: Array, B: Array, C: Array, flange: Array,
             out: Array) -> None:  # pragma: no cover - compiled; tested through frames
     """:meth:`SerialChain.frames` of ``q (M, n)`` into ``out (M, n + 2, 4, 4)``: F_0 = I,

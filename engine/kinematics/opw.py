@@ -27,8 +27,8 @@ from dataclasses import dataclass
 from itertools import product
 
 import numpy as np
-from numba import njit
 
+from engine.compiled import kernel
 from engine.kinematics.chain import SerialChain
 from engine.transforms import Array, axis_angle_to_matrix, homogeneous, rot_y, rot_z
 
@@ -318,7 +318,7 @@ class OPWSolver(AnalyticBranches):
         return turn_copies_within_limits(finite, self.lower, self.upper)
 
 
-@njit(cache=True, inline="always")
+@kernel(inline="always")
 def wrap_angle(w: float) -> float:
     """One angle wrapped to (-pi, pi], as :func:`wrap_to_pi` (compiled, for the IK kernels)."""
     w = w - TWO_PI * np.rint(w * (1.0 / TWO_PI))
@@ -329,7 +329,7 @@ def wrap_angle(w: float) -> float:
     return w
 
 
-@njit(cache=True)
+@kernel
 def _opw_solve(T: Array, branch: Array, a1: float, a2: float, b: float, c1: float, c2: float,
                c3: float, c4: float, offset: Array, sign: Array, reach_tol: float, q: Array,
                residual: Array) -> None:  # pragma: no cover - compiled; tested through solve
@@ -398,7 +398,7 @@ def _opw_solve(T: Array, branch: Array, a1: float, a2: float, b: float, c1: floa
             q[i, j] = np.nan if res > 0.0 else wrap_angle((theta[j] + offset[j]) * sign[j])
 
 
-@njit(cache=True)
+@kernel
 def _opw_det(q: Array, offset: Array, sign: Array, a1: float, c2: float, k: float, phi: float,
              s: float, out: Array) -> None:  # pragma: no cover - compiled; tested through det_jacobian
     """:meth:`OPWSolver.det_jacobian` of ``q (M, 6)`` into ``out (M,)``."""

@@ -20,8 +20,8 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit
 
+from engine.compiled import kernel
 from engine.kinematics.chain import SerialChain
 from engine.kinematics.opw import (
     AnalyticBranches,
@@ -175,7 +175,7 @@ class URSolver(AnalyticBranches):
         return turn_copies_within_limits(finite, self.lower, self.upper)
 
 
-@njit(cache=True)
+@kernel
 def _ur_solve(T: Array, branch: Array, d1: float, a2: float, a3: float, d4: float, d5: float,
               d6: float, reach_tol: float, q: Array,
               residual: Array) -> None:  # pragma: no cover - compiled; tested through solve
@@ -270,7 +270,7 @@ def _ur_solve(T: Array, branch: Array, d1: float, a2: float, a3: float, d4: floa
             q[i, j] = np.nan if res > 0.0 else wrap_angle(theta[j])
 
 
-@njit(cache=True)
+@kernel
 def _ur_det(q: Array, a2: float, a3: float, d5: float,
             out: Array) -> None:  # pragma: no cover - compiled; tested through det_jacobian
     """:meth:`URSolver.det_jacobian` of ``q (M, 6)`` into ``out (M,)``."""
