@@ -7,8 +7,9 @@ of its own frame; the flange (``tool0``, REP-199) is a fixed placement in the la
     F_0 = I (robot base),  F_i = F_{i-1} @ origins[i-1] @ Rot(axes[i-1], q_i),  F_{n+1} = F_n @ flange
 
 pinocchio is the reference implementation (``engine.robots.model`` builds a ``pin.Model`` from the
-same numbers and the tests compare both); this numpy version evaluates thousands of samples per
-call, which is what the optimiser's objective needs (DESIGN.md: batch the numpy work).
+same numbers and the tests compare both); this version evaluates a whole batch of samples per
+call, which is what the optimiser's objective needs (DESIGN.md: batch the work), the frames as a
+compiled loop (:mod:`engine.compiled`) and the Jacobian in numpy.
 """
 
 from __future__ import annotations
