@@ -8,7 +8,8 @@ evaluation is mostly that overhead; the kernels run the same equations as plain 
 processes in a fraction of a second) where the process can write one: beside the sources, or
 numba's user cache directory, or ``NUMBA_CACHE_DIR``. Where none is writable (a read-only
 install without a home directory) numba refuses ``cache=True`` at import; the kernels are then
-compiled in every process instead (about 2 s at its first solve) rather than failing.
+compiled in every process instead (about 2 s at its first solve, 4 s more for a robot from
+URDF) rather than failing.
 """
 
 from __future__ import annotations

@@ -111,42 +111,40 @@ def manipulability_measure(J: Array) -> Array:
 @kernel
 def _frames(q: Array, A: Array, B: Array, C: Array, flange: Array,
             out: Array) -> None:  # pragma: no cover - compiled; tested through frames
-    """:meth:`SerialChain.frames` of ``q (M, n)`` into ``out (M, n + 2, 4, 4)``: F_0 = I,
-    F_i = F_{i-1} (A_i + sin q_i B_i + (1 - cos q_i) C_i), tool0 = F_n flange. Every factor is
-    a rigid transform (B and C are zero outside the rotation block), so only the top three
-    rows are multiplied out."""
+    """:meth:`SerialChain.frames` of ``q (M, n)`` into ``out (M, n + 2, 4, 4)``."""
     M, n = q.shape
-    cur = np.empty((3, 4))
-    nxt = np.empty((3, 4))
     joint = np.empty((3, 4))
     for m in range(M):
-        for r in range(3):
-            for c in range(4):
-                cur[r, c] = 1.0 if r == c else 0.0
-        for i in range(n + 1):
-            if i < n:
-                s, v = math.sin(q[m, i]), 1.0 - math.cos(q[m, i])
-                for r in range(3):
-                    for c in range(4):
-                        joint[r, c] = A[i, r, c] + s * B[i, r, c] + v * C[i, r, c]
-            else:
-                for r in range(3):
-                    for c in range(4):
-                        joint[r, c] = flange[r, c]
-            for r in range(3):
-                out[m, i, r, 0] = cur[r, 0]
-                out[m, i, r, 1] = cur[r, 1]
-                out[m, i, r, 2] = cur[r, 2]
-                out[m, i, r, 3] = cur[r, 3]
-                for c in range(4):
-                    nxt[r, c] = (cur[r, 0] * joint[0, c] + cur[r, 1] * joint[1, c]
-                                 + cur[r, 2] * joint[2, c])
-                nxt[r, 3] += cur[r, 3]
+        link_frames(q[m], A, B, C, flange, out[m], joint)
+        for i in range(n + 2):
             out[m, i, 3, 0] = out[m, i, 3, 1] = out[m, i, 3, 2] = 0.0
             out[m, i, 3, 3] = 1.0
-            cur, nxt = nxt, cur
+
+
+@kernel
+def link_frames(q: Array, A: Array, B: Array, C: Array, flange: Array, F: Array,
+                joint: Array) -> None:  # pragma: no cover - compiled; tested through frames
+    """The top three rows of every frame of one sample ``q (n,)`` into ``F (n + 2, >= 3, 4)``:
+    F_0 = I, F_i = F_{i-1} (A_i + sin q_i B_i + (1 - cos q_i) C_i), tool0 = F_n flange.
+    Every factor is a rigid transform (B and C are zero outside the rotation block), so only
+    those rows are multiplied out; ``joint (3, 4)`` is scratch. For the compiled loops here
+    and in :mod:`engine.kinematics.numerical`."""
+    n = q.shape[0]
+    for r in range(3):
+        for c in range(4):
+            F[0, r, c] = 1.0 if r == c else 0.0
+    for i in range(n + 1):
+        if i < n:
+            s, v = math.sin(q[i]), 1.0 - math.cos(q[i])
+            for r in range(3):
+                for c in range(4):
+                    joint[r, c] = A[i, r, c] + s * B[i, r, c] + v * C[i, r, c]
+        else:
+            for r in range(3):
+                for c in range(4):
+                    joint[r, c] = flange[r, c]
         for r in range(3):
             for c in range(4):
-                out[m, n + 1, r, c] = cur[r, c]
-        out[m, n + 1, 3, 0] = out[m, n + 1, 3, 1] = out[m, n + 1, 3, 2] = 0.0
-        out[m, n + 1, 3, 3] = 1.0
+                F[i + 1, r, c] = (F[i, r, 0] * joint[0, c] + F[i, r, 1] * joint[1, c]
+                                  + F[i, r, 2] * joint[2, c])
+            F[i + 1, r, 3] += F[i, r, 3]

@@ -13,18 +13,23 @@ Poses are solved in the given order, each warm-started from the previous solutio
 smooth), the first from ``seed`` or from the branch's seed configuration.
 
 The optimiser evaluates many placements at once; :meth:`NumericalIKSolver.solve_paths` runs LM
-on all their paths together (numpy, pose k of every path in one batch), so a custom arm pays
-numpy's per-call cost once per pose index instead of pinocchio's per pose and iteration.
+on all their paths in one compiled loop (numba, :mod:`engine.compiled`), path by path and pose
+by pose, with the frames and the Jacobian computed inside the loop from the chain's Rodrigues
+terms: a custom arm pays neither pinocchio's per-call cost per pose and iteration nor numpy's
+per array operation.
 """
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pinocchio as pin
 
-from engine.kinematics.chain import SerialChain
+from engine.compiled import kernel
+from engine.kinematics.chain import SerialChain, link_frames
 from engine.kinematics.opw import unique_rows
-from engine.transforms import Array, rotation_vector
+from engine.transforms import Array
 
 #: Weight turning a rotation error (rad) into metres for the residual (0.1 m lever arm).
 ROTATION_WEIGHT_M = 0.1
@@ -51,8 +56,8 @@ class NumericalIKSolver:
         tip_frame: the flange frame (``"tool0"``).
         max_iterations: LM iterations per pose.
         tol: convergence on position (m) and rotation (rad).
-        chain: the same arm as a :class:`SerialChain` (numpy FK and Jacobian); with it,
-            :meth:`solve_paths` runs LM on many paths at once.
+        chain: the same arm as a :class:`SerialChain`; with it, :meth:`solve_paths` runs LM
+            on many paths in one compiled loop.
     """
 
     def __init__(
@@ -172,13 +177,14 @@ class NumericalIKSolver:
 
         Path b starts from the seed of its branch (``branch``: one for all, or ``(B,)``) and
         each pose warm-starts from that path's previous solution (from the seed again after a
-        pose that did not converge), as :meth:`solve` does for one path. The S poses are taken
-        in turn; each turn is one LM run on B poses, vectorised with the numpy chain: the
-        error is ``(R^T (p* - p), log(R^T R*))`` in the tool frame against the tool-frame
-        Jacobian, with the damping, acceptance, clamping and stopping rules of
-        :meth:`solve_one`. Without a chain, or for fewer than ``BATCH_MIN_PATHS`` paths (where
-        pinocchio pose by pose is faster than numpy's per-call cost), the paths are solved one
-        by one.
+        pose that did not converge), as :meth:`solve` does for one path. With a chain and at
+        least ``BATCH_MIN_PATHS`` paths, one compiled loop (:func:`_lm_paths`) runs LM on each
+        pose in turn, with the chain's frames and Jacobian: the error is ``(R^T (p* - p),
+        log(R^T R*))`` in the tool frame (:func:`engine.transforms.rotation_vector`) against
+        the tool-frame Jacobian, with the damping, acceptance, clamping and stopping rules of
+        :meth:`solve_one` (no ``Jlog6`` factor, and so partly other steps than pinocchio's).
+        Without a chain, or for fewer paths, each path is solved with :meth:`solve`
+        (pinocchio, pose by pose).
 
         Returns ``q (B, S, n)`` (NaN where LM did not converge) and the residual ``(B, S)``.
         """
@@ -190,75 +196,14 @@ class NumericalIKSolver:
         if self.chain is None or B < BATCH_MIN_PATHS:
             out = [self.solve(T[b], int(which[b])) for b in range(B)]
             return np.stack([q for q, _ in out]), np.stack([r for _, r in out])
-        q_out = np.full((B, S, self.n), np.nan)
-        residual = np.zeros((B, S))
-        seed = self.seeds[which]
-        start = seed.copy()
-        for k in range(S):
-            q, res, ok = self._lm_batch(T[:, k], start)
-            q_out[ok, k] = q[ok]
-            residual[:, k] = res
-            start = np.where(ok[:, None], q, seed)
+        A, Bt, C = self.chain._rodrigues_terms()
+        q_out = np.empty((B, S, self.n))
+        residual = np.empty((B, S))
+        _lm_paths(_arg(T), _arg(self.seeds[which]), _arg(self.lower), _arg(self.upper),
+                  _arg(A), _arg(Bt), _arg(C), _arg(self.chain.axes), _arg(self.chain.flange),
+                  int(self.max_iterations), float(self.tol), float(STALL_GAIN),
+                  float(STALL_STEPS), float(LAMBDA_MAX), float(ROTATION_WEIGHT_M), q_out, residual)
         return q_out, residual
-
-    def _errors(self, q: Array, goal: Array) -> tuple[Array, Array]:
-        """Tool-frame pose errors ``(B, 6)`` of joints ``q (B, n)`` against ``goal (B, 4, 4)``
-        and the tool-frame Jacobians ``(B, 6, n)``."""
-        assert self.chain is not None
-        F = self.chain.frames(q)
-        tool = F[:, -1]
-        R = tool[:, :3, :3]
-        Rt = np.swapaxes(R, -1, -2)
-        dp = np.einsum("bij,bj->bi", Rt, goal[:, :3, 3] - tool[:, :3, 3])
-        J = self.chain.jacobian(q, F)
-        J_local = np.concatenate([Rt @ J[:, :3], Rt @ J[:, 3:]], axis=1)
-        return np.concatenate([dp, rotation_vector(Rt @ goal[:, :3, :3])], axis=1), J_local
-
-    def _lm_batch(self, goal: Array, q0: Array) -> tuple[Array, Array, Array]:
-        """LM from ``q0 (B, n)`` to tool0 poses ``goal (B, 4, 4)``: q, residual, converged."""
-        B, n = q0.shape
-        q = np.clip(q0, self.lower, self.upper)
-        e, J = self._errors(q, goal)
-        cost = np.einsum("bi,bi->b", e, e)
-        lam = np.full(B, 1e-3)
-        stalled = np.zeros(B, dtype=int)
-        running = np.ones(B, dtype=bool)
-        converged = np.zeros(B, dtype=bool)
-        mid = 0.5 * (self.lower + self.upper)
-        eye6 = np.eye(6)
-        for _ in range(self.max_iterations):
-            done = (np.linalg.norm(e[:, :3], axis=1) < self.tol) & (np.linalg.norm(e[:, 3:], axis=1) < self.tol)
-            converged |= done & running
-            running &= ~done
-            idx = np.flatnonzero(running)
-            if idx.size == 0:
-                break
-            Ji, ei = J[idx], e[idx]
-            A = Ji @ np.swapaxes(Ji, -1, -2) + (lam[idx] * (1.0 + cost[idx]))[:, None, None] * eye6
-            dq = np.einsum("bji,bj->bi", Ji, np.linalg.solve(A, ei[..., None])[..., 0])
-            if n > 6:
-                Jp = np.linalg.pinv(Ji)
-                null = np.eye(n) - Jp @ Ji
-                dq = dq + np.einsum("bij,bj->bi", null, 0.1 * (mid - q[idx]))
-            q_new = np.clip(q[idx] + dq, self.lower, self.upper)
-            e_new, J_new = self._errors(q_new, goal[idx])
-            cost_new = np.einsum("bi,bi->b", e_new, e_new)
-            accept = (cost_new < cost[idx]) | (n > 6)
-            a = idx[accept]
-            gain_small = cost[a] - cost_new[accept] < STALL_GAIN * cost[a]
-            stalled[a] = np.where(gain_small, stalled[a] + 1, 0)
-            q[a], e[a], J[a], cost[a] = q_new[accept], e_new[accept], J_new[accept], cost_new[accept]
-            lam[a] = np.maximum(lam[a] / 3.0, 1e-12)
-            r = idx[~accept]
-            running[r[lam[r] >= LAMBDA_MAX]] = False
-            lam[r] = np.minimum(lam[r] * 4.0, LAMBDA_MAX)
-            if n <= 6:  # a redundant arm takes every step: no stall test (see solve_one)
-                running[a[stalled[a] >= STALL_STEPS]] = False
-        dp = np.linalg.norm(e[:, :3], axis=1)
-        dr = np.linalg.norm(e[:, 3:], axis=1)
-        converged |= (dp < self.tol) & (dr < self.tol)
-        residual = np.where(converged, 0.0, dp + ROTATION_WEIGHT_M * dr)
-        return q, residual, converged
 
     def all_solutions(self, T: Array) -> Array:
         """The distinct converged solutions from every seed for one pose ``(4, 4)``, ``(M, n)``."""
@@ -270,3 +215,286 @@ class NumericalIKSolver:
         if not found:
             return np.zeros((0, self.n))
         return unique_rows(np.array(found), tol=1e-6)
+
+
+def _arg(x: Array) -> Array:
+    """``x`` as a C-contiguous, aligned, writeable float64 array: the one layout the kernels are
+    compiled for (a read-only or strided argument would compile another signature)."""
+    return np.require(x, dtype=np.float64, requirements=("C", "A", "W"))
+
+
+@kernel
+def _lm_paths(T: Array, seed: Array, lower: Array, upper: Array, A: Array, B: Array, C: Array,
+              axes: Array, flange: Array, max_iterations: int, tol: float, stall_gain: float,
+              stall_steps: float, lambda_max: float, rotation_weight: float, q_out: Array,
+              residual: Array) -> None:  # pragma: no cover - compiled; tested through solve_paths
+    """:meth:`NumericalIKSolver.solve_paths` (batched branch) of ``T (P, S, 4, 4)`` from the
+    paths' seeds ``seed (P, n)`` into ``q_out (P, S, n)`` (NaN where not converged) and
+    ``residual (P, S)``: per path, pose by pose, LM as :meth:`NumericalIKSolver.solve_one` with
+    the tool-frame error and Jacobian of :func:`_tool_error` (frames from the chain's Rodrigues
+    terms ``A, B, C``, ``axes`` and ``flange``), warm-started from the last converged solution,
+    from the seed after a pose that did not converge."""
+    P, S = T.shape[0], T.shape[1]
+    n = seed.shape[1]
+    mid = np.empty(n)
+    for j in range(n):
+        mid[j] = 0.5 * (lower[j] + upper[j])
+    start = np.empty(n)
+    q = np.empty(n)
+    q_new = np.empty(n)
+    dq = np.empty(n)
+    v = np.empty(n)
+    e = np.empty(6)
+    e_new = np.empty(6)
+    x = np.empty(6)
+    y = np.empty(6)
+    J = np.empty((6, n))
+    J_new = np.empty((6, n))
+    G = np.empty((6, 6))
+    M = np.empty((6, 6))
+    L = np.empty((6, 6))
+    F = np.empty((n + 2, 3, 4))
+    joint = np.empty((3, 4))
+    rel = np.empty((3, 3))
+    for b in range(P):
+        for j in range(n):
+            start[j] = seed[b, j]
+        for k in range(S):
+            goal = T[b, k]
+            for j in range(n):
+                q[j] = _clip(start[j], lower[j], upper[j])
+            _tool_error(q, A, B, C, axes, flange, goal, F, joint, rel, e, J)
+            cost = 0.0
+            for r in range(6):
+                cost += e[r] * e[r]
+            lam = 1e-3
+            stalled = 0
+            for _ in range(max_iterations):
+                if (math.sqrt(e[0] * e[0] + e[1] * e[1] + e[2] * e[2]) < tol
+                        and math.sqrt(e[3] * e[3] + e[4] * e[4] + e[5] * e[5]) < tol):
+                    break
+                # dq = J^T (J J^T + lambda (1 + cost) I)^-1 e
+                for r in range(6):
+                    for c in range(r + 1):
+                        g = 0.0
+                        for j in range(n):
+                            g += J[r, j] * J[c, j]
+                        G[r, c] = G[c, r] = g
+                damping = lam * (1.0 + cost)
+                for r in range(6):
+                    for c in range(6):
+                        M[r, c] = G[r, c]
+                    M[r, r] += damping
+                if _cholesky(M, L, 0.0):
+                    _cho_solve(L, e, x)
+                else:  # SPD lost to rounding at little damping, or a non-finite error or J
+                    _lu_solve(M, e, x)
+                finite = math.isfinite(x[0] + x[1] + x[2] + x[3] + x[4] + x[5])
+                for j in range(n):
+                    s = 0.0
+                    for r in range(6):
+                        s += J[r, j] * x[r]
+                    dq[j] = s
+                if n > 6 and finite:  # (np.linalg.pinv in numba raises on NaN)
+                    # dq += (I - J^+ J) 0.1 (mid - q), J^+ J v = J^T (J J^T)^-1 J v for a
+                    # well-conditioned J J^T, else with np.linalg.pinv (SVD)
+                    for j in range(n):
+                        v[j] = 0.1 * (mid[j] - q[j])
+                    for r in range(6):
+                        s = 0.0
+                        for j in range(n):
+                            s += J[r, j] * v[j]
+                        y[r] = s
+                    if _cholesky(G, L, 1e-6):
+                        _cho_solve(L, y, x)
+                        for j in range(n):
+                            s = 0.0
+                            for r in range(6):
+                                s += J[r, j] * x[r]
+                            dq[j] += v[j] - s
+                    else:
+                        Jp = np.linalg.pinv(J)
+                        for j in range(n):
+                            s = 0.0
+                            for r in range(6):
+                                s += Jp[j, r] * y[r]
+                            dq[j] += v[j] - s
+                for j in range(n):
+                    q_new[j] = _clip(q[j] + dq[j], lower[j], upper[j])
+                _tool_error(q_new, A, B, C, axes, flange, goal, F, joint, rel, e_new, J_new)
+                cost_new = 0.0
+                for r in range(6):
+                    cost_new += e_new[r] * e_new[r]
+                if cost_new < cost or n > 6:
+                    # stall test and damping as in solve_one (no stall stop for a redundant arm)
+                    stalled = stalled + 1 if cost - cost_new < stall_gain * cost else 0
+                    q, q_new = q_new, q
+                    e, e_new = e_new, e
+                    J, J_new = J_new, J
+                    cost = cost_new
+                    lam = max(lam / 3.0, 1e-12)
+                    if n <= 6 and stalled >= stall_steps:
+                        break
+                else:
+                    if lam >= lambda_max:  # no step size lowers the error: a local minimum
+                        break
+                    lam = min(lam * 4.0, lambda_max)
+            dp = math.sqrt(e[0] * e[0] + e[1] * e[1] + e[2] * e[2])
+            dr = math.sqrt(e[3] * e[3] + e[4] * e[4] + e[5] * e[5])
+            if dp < tol and dr < tol:
+                residual[b, k] = 0.0
+                for j in range(n):
+                    q_out[b, k, j] = q[j]
+                    start[j] = q[j]
+            else:
+                residual[b, k] = dp + rotation_weight * dr
+                for j in range(n):
+                    q_out[b, k, j] = np.nan
+                    start[j] = seed[b, j]
+
+
+@kernel(inline="always")
+def _clip(x: float, lo: float, hi: float) -> float:
+    """``np.clip`` of one value (NaN stays NaN)."""
+    if x < lo:
+        return lo
+    if x > hi:
+        return hi
+    return x
+
+
+@kernel
+def _tool_error(q: Array, A: Array, B: Array, C: Array, axes: Array, flange: Array,
+                goal: Array, F: Array, joint: Array, rel: Array, e: Array,
+                J: Array) -> None:  # pragma: no cover - compiled; tested through solve_paths
+    """Tool-frame pose error ``e (6,) = (R^T (p* - p), log(R^T R*))`` of joints ``q (n,)``
+    against ``goal (4, 4)`` and the tool-frame Jacobian ``J (6, n)`` (the base-frame geometric
+    Jacobian of :meth:`SerialChain.jacobian`, both halves rotated by ``R^T``). The frames
+    ``F (n + 2, 3, 4)`` (top rows) come from :func:`engine.kinematics.chain.link_frames`;
+    ``joint (3, 4)`` and ``rel (3, 3)`` are scratch."""
+    n = q.shape[0]
+    link_frames(q, A, B, C, flange, F, joint)
+    t = n + 1
+    d0, d1, d2 = goal[0, 3] - F[t, 0, 3], goal[1, 3] - F[t, 1, 3], goal[2, 3] - F[t, 2, 3]
+    for r in range(3):
+        e[r] = F[t, 0, r] * d0 + F[t, 1, r] * d1 + F[t, 2, r] * d2
+        for c in range(3):
+            rel[r, c] = F[t, 0, r] * goal[0, c] + F[t, 1, r] * goal[1, c] + F[t, 2, r] * goal[2, c]
+    _rotation_log(rel, e)
+    for i in range(n):
+        f = i + 1
+        z0 = F[f, 0, 0] * axes[i, 0] + F[f, 0, 1] * axes[i, 1] + F[f, 0, 2] * axes[i, 2]
+        z1 = F[f, 1, 0] * axes[i, 0] + F[f, 1, 1] * axes[i, 1] + F[f, 1, 2] * axes[i, 2]
+        z2 = F[f, 2, 0] * axes[i, 0] + F[f, 2, 1] * axes[i, 1] + F[f, 2, 2] * axes[i, 2]
+        a0, a1, a2 = F[t, 0, 3] - F[f, 0, 3], F[t, 1, 3] - F[f, 1, 3], F[t, 2, 3] - F[f, 2, 3]
+        l0 = z1 * a2 - z2 * a1
+        l1 = z2 * a0 - z0 * a2
+        l2 = z0 * a1 - z1 * a0
+        for r in range(3):
+            J[r, i] = F[t, 0, r] * l0 + F[t, 1, r] * l1 + F[t, 2, r] * l2
+            J[3 + r, i] = F[t, 0, r] * z0 + F[t, 1, r] * z1 + F[t, 2, r] * z2
+
+
+@kernel
+def _rotation_log(R: Array,
+                  e: Array) -> None:  # pragma: no cover - compiled; tested through solve_paths
+    """:func:`engine.transforms.rotation_vector` of one rotation ``R (3, 3)`` into ``e[3:6]``:
+    ``w angle / sin`` from the antisymmetric part ``w = sin angle * axis`` (``w`` itself below
+    a sine of 1e-12), and near pi (cos < -0.99) axis * angle as
+    :func:`engine.transforms.matrix_to_axis_angle` gives them (the axis from the dominant column
+    of (R + I) / 2 where the antisymmetric part has vanished)."""
+    u0, u1, u2 = R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]
+    w0, w1, w2 = 0.5 * u0, 0.5 * u1, 0.5 * u2
+    trace = R[0, 0] + R[1, 1] + R[2, 2]
+    sin = math.sqrt(w0 * w0 + w1 * w1 + w2 * w2)
+    cos = 0.5 * (trace - 1.0)
+    if not cos < -0.99:
+        scale = math.atan2(sin, cos) / max(sin, 1e-300) if sin > 1e-12 else 1.0
+        e[3], e[4], e[5] = w0 * scale, w1 * scale, w2 * scale
+        return
+    cos = min(max((trace - 1.0) / 2.0, -1.0), 1.0)
+    sin = 0.5 * math.sqrt(u0 * u0 + u1 * u1 + u2 * u2)
+    angle = math.atan2(sin, cos)
+    if sin > 1e-7:
+        h = max(2.0 * sin, 1e-300)
+        e[3], e[4], e[5] = u0 / h * angle, u1 / h * angle, u2 / h * angle
+        return
+    col = 0  # the first largest diagonal entry of (R + I) / 2, as np.argmax picks it
+    for c in (1, 2):
+        if (R[c, c] + 1.0) / 2.0 > (R[col, col] + 1.0) / 2.0:
+            col = c
+    b0 = (R[0, col] + (1.0 if col == 0 else 0.0)) / 2.0
+    b1 = (R[1, col] + (1.0 if col == 1 else 0.0)) / 2.0
+    b2 = (R[2, col] + (1.0 if col == 2 else 0.0)) / 2.0
+    norm = math.sqrt(b0 * b0 + b1 * b1 + b2 * b2)
+    e[3], e[4], e[5] = b0 / norm * angle, b1 / norm * angle, b2 / norm * angle
+
+
+@kernel
+def _cholesky(A: Array, L: Array,
+              ratio: float) -> bool:  # pragma: no cover - compiled; tested through solve_paths
+    """Lower Cholesky factor ``L`` of the symmetric ``A (m, m)`` (its lower triangle is
+    written); False, with ``L`` incomplete, where a pivot ``L[j, j]^2`` is not above ``ratio``
+    times ``A[j, j]``: with ``ratio = 0`` where A is not positive definite, with a positive
+    ``ratio`` also where a row of A is nearly a combination of the ones before it."""
+    m = A.shape[0]
+    for j in range(m):
+        d = A[j, j]
+        for k in range(j):
+            d -= L[j, k] * L[j, k]
+        if not d > ratio * A[j, j]:
+            return False
+        d = math.sqrt(d)
+        L[j, j] = d
+        for i in range(j + 1, m):
+            s = A[i, j]
+            for k in range(j):
+                s -= L[i, k] * L[j, k]
+            L[i, j] = s / d
+    return True
+
+
+@kernel
+def _cho_solve(L: Array, b: Array,
+               x: Array) -> None:  # pragma: no cover - compiled; tested through solve_paths
+    """``x = (L L^T)^-1 b`` for the lower Cholesky factor ``L (m, m)``."""
+    m = L.shape[0]
+    for i in range(m):
+        s = b[i]
+        for k in range(i):
+            s -= L[i, k] * x[k]
+        x[i] = s / L[i, i]
+    for i in range(m - 1, -1, -1):
+        s = x[i]
+        for k in range(i + 1, m):
+            s -= L[k, i] * x[k]
+        x[i] = s / L[i, i]
+
+
+@kernel
+def _lu_solve(A: Array, b: Array,
+              x: Array) -> None:  # pragma: no cover - compiled; tested through solve_paths
+    """``x = A^-1 b`` for ``A (m, m)`` by Gaussian elimination with partial pivoting (the LU of
+    ``np.linalg.solve``); ``A`` is overwritten. NaN in, NaN out."""
+    m = A.shape[0]
+    for i in range(m):
+        x[i] = b[i]
+    for j in range(m):
+        p = j
+        for i in range(j + 1, m):
+            if abs(A[i, j]) > abs(A[p, j]):
+                p = i
+        if p != j:
+            for c in range(m):
+                A[j, c], A[p, c] = A[p, c], A[j, c]
+            x[j], x[p] = x[p], x[j]
+        for i in range(j + 1, m):
+            f = A[i, j] / A[j, j]
+            for c in range(j + 1, m):
+                A[i, c] -= f * A[j, c]
+            x[i] -= f * x[j]
+    for i in range(m - 1, -1, -1):
+        s = x[i]
+        for c in range(i + 1, m):
+            s -= A[i, c] * x[c]
+        x[i] = s / A[i, i]

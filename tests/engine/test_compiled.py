@@ -7,7 +7,7 @@ from typing import Any
 import numba
 import pytest
 
-import engine.compiled as compiled
+from engine import compiled
 
 
 def _add_one(x: float) -> float:

@@ -170,3 +170,47 @@ def test_gradient_step_follows_the_ik_precision() -> None:
     assert fd_step(catalog) == FD_STEP == 1e-6
     custom = replace(catalog, robot=load_urdf_robot(ur5_urdf()))
     assert fd_step(custom) == pytest.approx(1e-5)
+
+
+def test_compiled_rotation_log_matches_rotation_vector() -> None:
+    """The compiled twin of ``rotation_vector`` in the batched LM, from tiny angles to pi."""
+    from engine.kinematics.numerical import _rotation_log
+    from engine.transforms import axis_angle_to_matrix, rotation_vector
+
+    rng = np.random.default_rng(3)
+    axes = rng.normal(size=(400, 3))
+    axes[:12] = np.eye(3)[np.arange(12) % 3]  # equal diagonal entries of (R + I) / 2 at pi
+    axes /= np.linalg.norm(axes, axis=1, keepdims=True)
+    angles = np.concatenate([np.zeros(4), 10.0 ** rng.uniform(-15, -1, 96),
+                             rng.uniform(0.1, 3.0, 100),
+                             np.pi - 10.0 ** rng.uniform(-16, -1, 190), np.full(10, np.pi)])
+    R = axis_angle_to_matrix(axes, angles)
+    out = np.zeros((R.shape[0], 6))
+    for i in range(R.shape[0]):
+        _rotation_log(np.ascontiguousarray(R[i]), out[i])
+    np.testing.assert_allclose(out[:, 3:], rotation_vector(R), rtol=0.0, atol=1e-14)
+
+
+def test_batched_ik_of_a_urdf_arm_solves_its_paths_and_survives_bad_poses() -> None:
+    """solve_paths' compiled LM (a chain, >= BATCH_MIN_PATHS paths): reachable paths solved to
+    1e-10, poses beyond reach NaN with a residual, a NaN pose NaN without raising."""
+    from engine.kinematics.numerical import BATCH_MIN_PATHS
+
+    robot = load_urdf_robot(ur5_urdf())
+    ur5 = load_robot("ur5")
+    rng = np.random.default_rng(1)
+    B, S = max(BATCH_MIN_PATHS, 6), 10
+    q0 = np.array([0.2, -1.0, 1.2, -1.5, -1.4, 0.3]) + rng.uniform(-0.3, 0.3, size=(B, 1, 6))
+    path = q0 + np.linspace(0.0, 0.3, S)[None, :, None]
+    T = ur5.chain.forward(path)
+    T[0, 5:, :3, 3] *= 3.0  # beyond reach half-way
+    T[1, 3, 0, 3] = np.nan
+    q, residual = robot.ik.solve_paths(T, 0)
+    ok = np.isfinite(q).all(axis=-1)
+    assert not ok[0, 5:].any() and np.all(residual[0, 5:] > 0.5)
+    assert np.isnan(residual[1, 3]) and not ok[1, 3]
+    good = np.ones((B, S), dtype=bool)
+    good[0, 5:] = good[1, 3] = False
+    assert ok[good].mean() > 0.9 and np.all(residual[ok] == 0.0)
+    dp, dr = pose_error(ur5.chain.forward(np.where(ok[..., None], q, 0.0)), T)
+    assert dp[ok].max() < 1e-10 and dr[ok].max() < 1e-10
