@@ -92,31 +92,16 @@ def nelder_mead(problem: Problem, X: np.ndarray, branch: int, beta: float,
     return v.clip(v.expand(res.x))
 
 
-def de_candidate(problem: Problem, branch: int, beta: float, budget_s: float,
-                 seed: int) -> np.ndarray | None:
-    """Best point of a time-boxed differential evolution on F (larger population)."""
-    obj = TimedObjective(problem, (branch,), beta, budget_s=budget_s)
-    bounds = np.vstack([search_bounds(problem), [[0.0, 0.0]]])
-    obj.start()
-    try:
-        differential_evolution(lambda x: obj(np.asarray(x).T), bounds,
-                               vectorized=True, updating="deferred", seed=seed, popsize=30,
-                               maxiter=100000, tol=1e-10, polish=False)
-    except BudgetExhausted:
-        pass
-    if obj.best_z is None:
-        return None
-    return problem.variables.expand(obj.best_z)
-
-
-def de_all_branches(problem: Problem, beta: float, budget_s: float,
-                    seed: int) -> tuple[np.ndarray, int] | None:
-    """Best point and branch of a time-boxed DE over the free variables and the IK branch."""
-    branches = tuple(problem.settings.branches or range(len(problem.robot.ik.branches)))
+def de_best(problem: Problem, branches: tuple[int, ...], beta: float, budget_s: float,
+            seed: int) -> tuple[np.ndarray, int] | None:
+    """Best point and branch of a time-boxed differential evolution on F (larger population)
+    over the free variables and, where there are several, the IK branch (an integer)."""
     obj = TimedObjective(problem, branches, beta, budget_s=budget_s)
     bounds = np.vstack([search_bounds(problem), [[0.0, len(branches) - 1.0]]])
-    integrality = np.zeros(len(bounds), dtype=bool)
-    integrality[-1] = True
+    integrality = None
+    if len(branches) > 1:
+        integrality = np.zeros(len(bounds), dtype=bool)
+        integrality[-1] = True
     obj.start()
     try:
         differential_evolution(lambda x: obj(np.asarray(x).T), bounds, integrality=integrality,
@@ -160,10 +145,11 @@ def best_for_job(name: str, de_budget: float = 40.0, seeds: int = 3, starts: int
     de_branches.add(ranked[0][1])
     for b in sorted(de_branches):
         beta = max(eng.beta, beta_ref) if b == eng.branch else beta_ref
-        X = de_candidate(problem, b, beta, de_budget / len(de_branches), seed=0)
-        if X is not None:
-            cands.append((fd_lbfgsb(problem, X, b, beta), b, beta, f"DE + L-BFGS-B branch {b}"))
-    found = de_all_branches(problem, beta_ref, de_budget / 2, seed=0)
+        one = de_best(problem, (b,), beta, de_budget / len(de_branches), seed=0)
+        if one is not None:
+            cands.append((fd_lbfgsb(problem, one[0], b, beta), b, beta, f"DE + L-BFGS-B branch {b}"))
+    branches = tuple(problem.settings.branches or range(n_branches))
+    found = de_best(problem, branches, beta_ref, de_budget / 2, seed=0)
     if found is not None:
         X, b = found
         cands.append((fd_lbfgsb(problem, X, b, beta_ref), b, beta_ref,

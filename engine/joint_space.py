@@ -119,11 +119,6 @@ def _fit_turns(q: Array, lower: Array, upper: Array, turns: Array,
                 out[m, s, j] += shift
 
 
-def limit_violation(q: Array, lower: Array, upper: Array) -> Array:
-    """Amount (rad) by which each joint of ``q (..., n)`` lies outside its limits; 0 inside."""
-    return np.maximum(lower - q, 0.0) + np.maximum(q - upper, 0.0)
-
-
 def limit_margin(q: Array, lower: Array, upper: Array) -> Array:
     """Distance (rad) of each joint to its nearest limit; negative when outside (eq. 11)."""
     return np.minimum(q - lower, upper - q)

@@ -97,12 +97,6 @@ class PathSamples:
         return int(self.r.shape[0])
 
 
-def drive_transforms(frames: Array) -> list[DriveTransform]:
-    """Drive transform of every segment of the path given by frames ``(K, 4, 4)``."""
-    dp, axis, angle = _drives(frames)
-    return [DriveTransform(dp[k], axis[k], float(angle[k])) for k in range(len(angle))]
-
-
 def _drives(frames: Array) -> tuple[Array, Array, Array]:
     """Every segment's drive transform (eq. 6) at once: ``dp (K-1, 3)``, ``axis (K-1, 3)`` and
     ``angle (K-1,)``, as in :meth:`DriveTransform.between`."""

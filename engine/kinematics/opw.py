@@ -146,12 +146,6 @@ def branch_indices(branch: int | Array, n: int) -> Array:
     return np.array(np.broadcast_to(b, (n,)), dtype=np.int64)  # a copy: writeable, contiguous
 
 
-def branch_bits(branch: int | Array, n: int) -> tuple[Array, Array, Array]:
-    """Bits 0, 1 and 2 of ``branch`` (see :func:`branch_indices`) as booleans ``(n,)``."""
-    b = branch_indices(branch, n)
-    return (b & 1) != 0, (b & 2) != 0, (b & 4) != 0
-
-
 @dataclass(frozen=True)
 class OPWParameters:
     """OPW geometry of one arm (metres, radians), as in ROS-I ``opw_parameters_*.yaml``.
