@@ -1,6 +1,6 @@
 """Rigid transforms: rotations, homogeneous matrices, quaternions, batched over leading axes.
 
-Conventions (see DESIGN.md):
+Conventions (see docs/architecture.md):
 
 * Homogeneous transforms are 4x4 arrays; every function accepts a stack ``(..., 4, 4)``.
 * Quaternions are (w, x, y, z), the order spelled on the wire as ``quat_wxyz``.
@@ -17,6 +17,10 @@ from numpy.typing import ArrayLike, NDArray
 from engine.compiled import kernel
 
 Array = NDArray[np.float64]
+#: Integer indices (segments, branches, rows): what ``np.arange``, ``np.flatnonzero`` give.
+Index = NDArray[np.intp]
+#: Per-element flags (reachable, fixed, inside).
+Mask = NDArray[np.bool_]
 
 
 def rot_x(angle: ArrayLike) -> Array:
@@ -155,8 +159,9 @@ def matrix_to_axis_angle(R: ArrayLike) -> tuple[Array, Array]:
 def rotation_vector(R: Array) -> Array:
     """log of rotations ``R (B, 3, 3)`` as axis * angle ``(B, 3)``, accurate down to tiny angles
     (where an axis read from the antisymmetric part alone would lose its direction)."""
-    w = 0.5 * np.stack([R[:, 2, 1] - R[:, 1, 2], R[:, 0, 2] - R[:, 2, 0], R[:, 1, 0] - R[:, 0, 1]],
-                       axis=-1)  # sin(angle) * axis
+    w = 0.5 * np.stack(
+        [R[:, 2, 1] - R[:, 1, 2], R[:, 0, 2] - R[:, 2, 0], R[:, 1, 0] - R[:, 0, 1]], axis=-1
+    )  # sin(angle) * axis
     sin = np.linalg.norm(w, axis=-1)
     cos = 0.5 * (np.trace(R, axis1=-2, axis2=-1) - 1.0)
     angle = np.arctan2(sin, cos)
@@ -185,9 +190,15 @@ def quat_wxyz_to_matrix(q: ArrayLike) -> Array:
     w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
     return np.stack(
         [
-            1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
-            2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
-            2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y),
+            1 - 2 * (y * y + z * z),
+            2 * (x * y - w * z),
+            2 * (x * z + w * y),
+            2 * (x * y + w * z),
+            1 - 2 * (x * x + z * z),
+            2 * (y * z - w * x),
+            2 * (x * z - w * y),
+            2 * (y * z + w * x),
+            1 - 2 * (x * x + y * y),
         ],
         axis=-1,
     ).reshape(q.shape[:-1] + (3, 3))
@@ -202,16 +213,36 @@ def matrix_to_quat_wxyz(R: ArrayLike) -> Array:
         tr = m[0, 0] + m[1, 1] + m[2, 2]
         if tr > 0:
             s = 2.0 * np.sqrt(tr + 1.0)
-            out[i] = [0.25 * s, (m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s]
+            out[i] = [
+                0.25 * s,
+                (m[2, 1] - m[1, 2]) / s,
+                (m[0, 2] - m[2, 0]) / s,
+                (m[1, 0] - m[0, 1]) / s,
+            ]
         elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
             s = 2.0 * np.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2])
-            out[i] = [(m[2, 1] - m[1, 2]) / s, 0.25 * s, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s]
+            out[i] = [
+                (m[2, 1] - m[1, 2]) / s,
+                0.25 * s,
+                (m[0, 1] + m[1, 0]) / s,
+                (m[0, 2] + m[2, 0]) / s,
+            ]
         elif m[1, 1] > m[2, 2]:
             s = 2.0 * np.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2])
-            out[i] = [(m[0, 2] - m[2, 0]) / s, (m[0, 1] + m[1, 0]) / s, 0.25 * s, (m[1, 2] + m[2, 1]) / s]
+            out[i] = [
+                (m[0, 2] - m[2, 0]) / s,
+                (m[0, 1] + m[1, 0]) / s,
+                0.25 * s,
+                (m[1, 2] + m[2, 1]) / s,
+            ]
         else:
             s = 2.0 * np.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1])
-            out[i] = [(m[1, 0] - m[0, 1]) / s, (m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s]
+            out[i] = [
+                (m[1, 0] - m[0, 1]) / s,
+                (m[0, 2] + m[2, 0]) / s,
+                (m[1, 2] + m[2, 1]) / s,
+                0.25 * s,
+            ]
     out *= np.where(out[:, :1] < 0, -1.0, 1.0)
     out /= np.linalg.norm(out, axis=-1, keepdims=True)
     return out.reshape(R.shape[:-2] + (4,))
@@ -242,8 +273,9 @@ def _compose_all(A: Array, C: Array, out: Array) -> None:  # pragma: no cover - 
         for s in range(C.shape[0]):
             for r in range(3):
                 for c in range(4):
-                    out[b, s, r, c] = (A[b, r, 0] * C[s, 0, c] + A[b, r, 1] * C[s, 1, c]
-                                       + A[b, r, 2] * C[s, 2, c])
+                    out[b, s, r, c] = (
+                        A[b, r, 0] * C[s, 0, c] + A[b, r, 1] * C[s, 1, c] + A[b, r, 2] * C[s, 2, c]
+                    )
                 out[b, s, r, 3] += A[b, r, 3]
             out[b, s, 3, 0] = out[b, s, 3, 1] = out[b, s, 3, 2] = 0.0
             out[b, s, 3, 3] = 1.0

@@ -13,7 +13,7 @@ whose parameter files ship in the ROS-I support packages (``opw_parameters_*.yam
   ``theta = q * sign - offset``, i.e. ``q = (theta + offset) * sign``.
 
 Here a whole stack of poses is solved per call, one branch for all or one per pose, which is what
-the placement optimiser evaluates (DESIGN.md). The closed form runs as one compiled loop over the
+the placement optimiser evaluates (docs/architecture.md). The closed form runs as one compiled loop over the
 poses (numba): the optimiser's calls are small batches, where a numpy formulation pays tens of
 microseconds per array operation. The wrist angles are taken as ZYZ Euler angles of
 ``R_0c^T R`` rather than the paper's acos form so that theta5 stays accurate near the wrist
@@ -30,7 +30,7 @@ import numpy as np
 
 from engine.compiled import kernel
 from engine.kinematics.chain import SerialChain
-from engine.transforms import Array, axis_angle_to_matrix, homogeneous, rot_y, rot_z
+from engine.transforms import Array, Index, axis_angle_to_matrix, homogeneous, rot_y, rot_z
 
 TWO_PI = 2.0 * np.pi
 
@@ -77,7 +77,9 @@ def turn_copies_within_limits(
     for q in solutions:
         per_joint = []
         for j, v in enumerate(q):
-            ks = np.arange(np.floor((lower[j] - tol - v) / TWO_PI), np.ceil((upper[j] + tol - v) / TWO_PI) + 1)
+            ks = np.arange(
+                np.floor((lower[j] - tol - v) / TWO_PI), np.ceil((upper[j] + tol - v) / TWO_PI) + 1
+            )
             vals = v + TWO_PI * ks
             per_joint.append(vals[(vals >= lower[j] - tol) & (vals <= upper[j] + tol)])
         if any(len(p) == 0 for p in per_joint):
@@ -89,13 +91,36 @@ def turn_copies_within_limits(
     return unique_rows(stacked)
 
 
+#: Rows compared against all others at a time in ``unique_rows``: bounds its scratch memory to
+#: ``UNIQUE_ROWS_BLOCK * n * cols`` floats.
+UNIQUE_ROWS_BLOCK = 256
+
+
 def unique_rows(q: Array, tol: float = 1e-9) -> Array:
-    """Rows of ``q`` with near-duplicates (max-abs difference < ``tol``) removed, order kept."""
-    keep: list[Array] = []
-    for row in q:
-        if not any(np.max(np.abs(row - k)) < tol for k in keep):
-            keep.append(row)
-    return np.array(keep).reshape(-1, q.shape[1])
+    """Rows of ``q`` with near-duplicates (max-abs difference < ``tol``) removed, order kept.
+
+    A row is dropped when an earlier row that is kept lies within ``tol`` of it (first come,
+    first kept; a row with a NaN is near no row and always kept). The pairwise distances are one
+    array operation per block of rows; only the rows that have an earlier neighbour at all (the
+    duplicates, usually none or a few) are decided one by one, in order.
+    """
+    q = np.asarray(q, dtype=float)
+    q = q.reshape(-1, q.shape[-1]) if q.ndim else q.reshape(-1, 1)
+    n = q.shape[0]
+    has_earlier = np.zeros(n, dtype=bool)
+    near: dict[int, Index] = {}
+    for start in range(0, n, UNIQUE_ROWS_BLOCK):
+        block = q[start : start + UNIQUE_ROWS_BLOCK]
+        close = np.max(np.abs(block[:, None, :] - q[None, :, :]), axis=-1, initial=0.0) < tol
+        rows = np.arange(start, start + len(block))
+        close &= np.arange(n)[None, :] < rows[:, None]  # earlier rows only
+        for r in np.flatnonzero(close.any(axis=1)):
+            has_earlier[start + r] = True
+            near[start + int(r)] = np.flatnonzero(close[r])
+    keep = ~has_earlier
+    for i in np.flatnonzero(has_earlier):  # ascending: every earlier row is decided already
+        keep[i] = not np.any(keep[near[int(i)]])
+    return q[keep]
 
 
 def branch_of_solution(solver: AnalyticBranches, T: Array, q: Array, tol: float = 1e-6) -> Array:
@@ -125,7 +150,9 @@ class AnalyticBranches:
     branches: tuple[str, ...]
     per_row_branches = True
 
-    def solve(self, T: Array, branch: int | Array, seed: Array | None = None) -> tuple[Array, Array]:
+    def solve(
+        self, T: Array, branch: int | Array, seed: Array | None = None
+    ) -> tuple[Array, Array]:
         raise NotImplementedError
 
 
@@ -174,11 +201,15 @@ class OPWParameters:
 
     def to_internal(self, q: Array) -> Array:
         """Paper angles ``theta = q * sign - offset`` of controller joint values ``(..., 6)``."""
-        return np.asarray(q, dtype=float) * np.asarray(self.sign_corrections) - np.asarray(self.offsets)
+        return np.asarray(q, dtype=float) * np.asarray(self.sign_corrections) - np.asarray(
+            self.offsets
+        )
 
     def to_controller(self, theta: Array) -> Array:
         """Controller joint values ``q = (theta + offset) * sign`` (sign is +-1, its own inverse)."""
-        return (np.asarray(theta, dtype=float) + np.asarray(self.offsets)) * np.asarray(self.sign_corrections)
+        return (np.asarray(theta, dtype=float) + np.asarray(self.offsets)) * np.asarray(
+            self.sign_corrections
+        )
 
 
 def opw_forward(p: OPWParameters, q: Array) -> Array:
@@ -212,12 +243,21 @@ def opw_chain(p: OPWParameters) -> SerialChain:
     a fixed turn in the joint placement: ``Rot(a, s q - o) = Rot(a, -o) Rot(s a, q)``.
     """
     ez, ey = np.array([0.0, 0.0, 1.0]), np.array([0.0, 1.0, 0.0])
-    positions = [(0, 0, 0), (p.a1, p.b, p.c1), (0, 0, p.c2), (p.a2, 0, 0), (0, 0, p.c3), (0, 0, p.c4)]
+    positions = [
+        (0, 0, 0),
+        (p.a1, p.b, p.c1),
+        (0, 0, p.c2),
+        (p.a2, 0, 0),
+        (0, 0, p.c3),
+        (0, 0, p.c4),
+    ]
     base_axes = [ez, ey, ey, ez, ey, ez]
     origins = np.empty((6, 4, 4))
     axes = np.empty((6, 3))
     for i in range(6):
-        origins[i] = homogeneous(axis_angle_to_matrix(base_axes[i], -p.offsets[i]), np.array(positions[i], float))
+        origins[i] = homogeneous(
+            axis_angle_to_matrix(base_axes[i], -p.offsets[i]), np.array(positions[i], float)
+        )
         axes[i] = p.sign_corrections[i] * base_axes[i]
     return SerialChain(origins=origins, axes=axes, flange=np.eye(4))
 
@@ -241,10 +281,14 @@ class OPWSolver(AnalyticBranches):
         self._sign = np.asarray(params.sign_corrections, dtype=float)
         self._offset = np.asarray(params.offsets, dtype=float)
         # Floats whatever the parameter file wrote (one compiled signature for every arm).
-        self._lengths = tuple(float(v) for v in (params.a1, params.a2, params.b, params.c1,
-                                                 params.c2, params.c3, params.c4))
+        self._lengths = tuple(
+            float(v)
+            for v in (params.a1, params.a2, params.b, params.c1, params.c2, params.c3, params.c4)
+        )
 
-    def solve(self, T: Array, branch: int | Array, seed: Array | None = None) -> tuple[Array, Array]:
+    def solve(
+        self, T: Array, branch: int | Array, seed: Array | None = None
+    ) -> tuple[Array, Array]:
         """One branch of the IK for poses ``T (N, 4, 4)`` of tool0 in the base frame.
 
         ``branch``: one for every pose, or one per pose ``(N,)``.
@@ -264,8 +308,16 @@ class OPWSolver(AnalyticBranches):
         N = T.shape[0]
         q = np.empty((N, 6))
         residual = np.empty(N)
-        _opw_solve(T, branch_indices(branch, N), *self._lengths, self._offset, self._sign,
-                   REACH_TOL, q, residual)
+        _opw_solve(
+            T,
+            branch_indices(branch, N),
+            *self._lengths,
+            self._offset,
+            self._sign,
+            REACH_TOL,
+            q,
+            residual,
+        )
         return q, residual
 
     def branch_of(self, q: Array) -> Array:
@@ -301,8 +353,17 @@ class OPWSolver(AnalyticBranches):
         q = np.asarray(q, dtype=float)
         flat = np.ascontiguousarray(q.reshape(-1, 6))
         out = np.empty(flat.shape[0])
-        _opw_det(flat, self._offset, self._sign, p.a1, p.c2, math.hypot(p.a2, p.c3),
-                 math.atan2(p.a2, p.c3), float(np.prod(p.sign_corrections)), out)
+        _opw_det(
+            flat,
+            self._offset,
+            self._sign,
+            p.a1,
+            p.c2,
+            math.hypot(p.a2, p.c3),
+            math.atan2(p.a2, p.c3),
+            float(np.prod(p.sign_corrections)),
+            out,
+        )
         return out.reshape(q.shape[:-1])
 
     def all_solutions(self, T: Array) -> Array:
@@ -324,9 +385,22 @@ def wrap_angle(w: float) -> float:
 
 
 @kernel
-def _opw_solve(T: Array, branch: Array, a1: float, a2: float, b: float, c1: float, c2: float,
-               c3: float, c4: float, offset: Array, sign: Array, reach_tol: float, q: Array,
-               residual: Array) -> None:  # pragma: no cover - compiled; tested through solve
+def _opw_solve(
+    T: Array,
+    branch: Array,
+    a1: float,
+    a2: float,
+    b: float,
+    c1: float,
+    c2: float,
+    c3: float,
+    c4: float,
+    offset: Array,
+    sign: Array,
+    reach_tol: float,
+    q: Array,
+    residual: Array,
+) -> None:  # pragma: no cover - compiled; tested through solve
     """:meth:`OPWSolver.solve` for poses ``T (N, 4, 4)`` and ``branch (N,)``, into ``q (N, 6)``
     and ``residual (N,)``: the equations of its docstring, pose by pose."""
     kappa2 = a2 * a2 + c3 * c3
@@ -393,8 +467,17 @@ def _opw_solve(T: Array, branch: Array, a1: float, a2: float, b: float, c1: floa
 
 
 @kernel
-def _opw_det(q: Array, offset: Array, sign: Array, a1: float, c2: float, k: float, phi: float,
-             s: float, out: Array) -> None:  # pragma: no cover - compiled; tested through det_jacobian
+def _opw_det(
+    q: Array,
+    offset: Array,
+    sign: Array,
+    a1: float,
+    c2: float,
+    k: float,
+    phi: float,
+    s: float,
+    out: Array,
+) -> None:  # pragma: no cover - compiled; tested through det_jacobian
     """:meth:`OPWSolver.det_jacobian` of ``q (M, 6)`` into ``out (M,)``."""
     for i in range(q.shape[0]):
         t2 = q[i, 1] * sign[1] - offset[1]

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from engine.kinematics.numerical import NumericalIKSolver
-from engine.kinematics.opw import OPWParameters, OPWSolver, opw_forward, wrap_to_pi
+from engine.kinematics.opw import OPWParameters, OPWSolver, opw_forward, unique_rows, wrap_to_pi
 from engine.kinematics.ur import URParameters, ur_forward
 from engine.robots.catalog import catalog_entry, load_robot, robot_ids
 from engine.robots.pinocchio_model import build_pinocchio_model
@@ -130,21 +130,31 @@ def test_closed_form_det_j_equals_the_geometric_jacobians(robot_id: str) -> None
     assert np.max(np.abs(m.det_jacobian(q_wrist))) < 1e-15
 
 
-@pytest.mark.parametrize("robot_id", [r for r in robot_ids() if isinstance(catalog_entry(r).params, OPWParameters)])
+@pytest.mark.parametrize(
+    "robot_id", [r for r in robot_ids() if isinstance(catalog_entry(r).params, OPWParameters)]
+)
 def test_opw_chain_equals_opw_closed_form_forward(robot_id: str) -> None:
     m = load_robot(robot_id)
     q = _random_q(robot_id, seed=5)
-    assert np.max(np.abs(m.chain.forward(q) - opw_forward(catalog_entry(robot_id).params, q))) < 1e-12
+    assert (
+        np.max(np.abs(m.chain.forward(q) - opw_forward(catalog_entry(robot_id).params, q))) < 1e-12
+    )
 
 
-@pytest.mark.parametrize("robot_id", [r for r in robot_ids() if isinstance(catalog_entry(r).params, URParameters)])
+@pytest.mark.parametrize(
+    "robot_id", [r for r in robot_ids() if isinstance(catalog_entry(r).params, URParameters)]
+)
 def test_ur_chain_equals_dh_forward(robot_id: str) -> None:
     m = load_robot(robot_id)
     q = _random_q(robot_id, seed=5)
-    assert np.max(np.abs(m.chain.forward(q) - ur_forward(catalog_entry(robot_id).params, q))) < 1e-12
+    assert (
+        np.max(np.abs(m.chain.forward(q) - ur_forward(catalog_entry(robot_id).params, q))) < 1e-12
+    )
 
 
-@pytest.mark.parametrize("robot_id", [r for r in robot_ids() if isinstance(catalog_entry(r).params, URParameters)])
+@pytest.mark.parametrize(
+    "robot_id", [r for r in robot_ids() if isinstance(catalog_entry(r).params, URParameters)]
+)
 def test_ur_wrist_singular_poses_are_solved_by_the_singular_branch(robot_id: str) -> None:
     """theta5 = 0 or pi: theta6 is free and the solver picks it (wrist-2 offset mid-range); for
     each pose the four branches with its shoulder land there and reproduce it."""
@@ -180,7 +190,7 @@ def test_kuka_opw_matches_ros_industrial_urdf_tool0() -> None:
 
 def test_solver_limits_and_branch_range() -> None:
     m = load_robot("kuka_kr6_r900")
-    with pytest.raises(ValueError, match="branches are 0..7"):
+    with pytest.raises(ValueError, match=r"branches are 0\.\.7"):
         m.ik.solve(np.eye(4)[None], 8)
     assert isinstance(m.ik, OPWSolver) and len(m.ik.branches) == 8
     assert len(set(m.ik.branches)) == 8
@@ -245,6 +255,30 @@ def test_numerical_ik_seven_joints() -> None:
     assert dp.max() < 1e-10 and dr.max() < 1e-10
 
 
+def _unique_rows_by_definition(q: np.ndarray, tol: float) -> np.ndarray:
+    """First come, first kept: a row goes when a kept earlier row is within ``tol`` (max-abs)."""
+    keep: list[np.ndarray] = []
+    for row in q:
+        if not any(np.max(np.abs(row - k)) < tol for k in keep):
+            keep.append(row)
+    return np.array(keep).reshape(-1, q.shape[1])
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_unique_rows_keeps_the_first_of_near_duplicates_in_order(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    n, tol = int(rng.integers(1, 300)), 1e-6
+    base = rng.uniform(-2 * np.pi, 2 * np.pi, size=(max(1, n // 3), 6))
+    q = base[rng.integers(0, len(base), size=n)]
+    # Copies off by less than tol, by about tol (chains: a~b, b~c but a!~c) and by more.
+    q = q + rng.choice([0.0, 0.3e-6, 0.6e-6, 2e-6], size=q.shape) * rng.choice(
+        [-1, 1], size=q.shape
+    )
+    q[rng.random(n) < 0.02] = np.nan
+    np.testing.assert_array_equal(unique_rows(q, tol), _unique_rows_by_definition(q, tol))
+    assert unique_rows(np.zeros((0, 6))).shape == (0, 6)
+
+
 def test_wrap_and_unwrap_keep_their_contracts() -> None:
     from engine.joint_space import unwrap
 
@@ -252,15 +286,21 @@ def test_wrap_and_unwrap_keep_their_contracts() -> None:
     q = np.concatenate([rng.uniform(-20.0, 20.0, 20000), np.pi * np.arange(-5, 6)])
     w = wrap_to_pi(q)
     assert np.all((w > -np.pi) & (w <= np.pi))
-    assert np.max(np.abs(np.cos(w) - np.cos(q))) < 1e-12 and np.max(np.abs(np.sin(w) - np.sin(q))) < 1e-12
+    assert (
+        np.max(np.abs(np.cos(w) - np.cos(q))) < 1e-12
+        and np.max(np.abs(np.sin(w) - np.sin(q))) < 1e-12
+    )
     assert np.isnan(wrap_to_pi(np.array([np.nan]))[0])
     path = np.cumsum(rng.normal(scale=0.8, size=(50, 40, 6)), axis=1)
-    np.testing.assert_allclose(unwrap(wrap_to_pi(path)), np.unwrap(wrap_to_pi(path), axis=-2), atol=1e-12)
+    np.testing.assert_allclose(
+        unwrap(wrap_to_pi(path)), np.unwrap(wrap_to_pi(path), axis=-2), atol=1e-12
+    )
     # A NaN sample (out of reach) does not spoil the samples after it.
     gap = np.array([[3.0], [np.nan], [-3.0], [3.1]])[None]
     assert np.isfinite(unwrap(gap)[0, 2:, 0]).all()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("n_joints", [6, 7])
 def test_numerical_ik_batched_paths_solve_as_well_as_one_path_at_a_time(n_joints: int) -> None:
     from engine.kinematics.chain import SerialChain
@@ -275,8 +315,9 @@ def test_numerical_ik_batched_paths_solve_as_well_as_one_path_at_a_time(n_joints
         lower, upper = np.full(7, -2 * np.pi), np.full(7, 2 * np.pi)
     else:
         chain, lower, upper = m.chain, m.lower, m.upper
-    ik = NumericalIKSolver(build_pinocchio_model(chain, lower, upper, np.full(n_joints, 3.0)),
-                           chain=chain)
+    ik = NumericalIKSolver(
+        build_pinocchio_model(chain, lower, upper, np.full(n_joints, 3.0)), chain=chain
+    )
     rng = np.random.default_rng(0)
     B, S = 120, 12
     q0 = rng.uniform(-2.5, 2.5, size=(B, n_joints))
@@ -293,8 +334,9 @@ def test_numerical_ik_batched_paths_solve_as_well_as_one_path_at_a_time(n_joints
     assert np.all((q[ok] >= lower - 1e-12) & (q[ok] <= upper + 1e-12))
     # Numerical IK from a seed does not solve every reachable pose; the batched variant takes
     # other LM steps (another error metric) and so solves partly other poses, but as many.
-    one = np.stack([np.isfinite(ik.solve(T[b], int(branches[b]))[0]).all(axis=-1)
-                    for b in range(B)])
+    one = np.stack(
+        [np.isfinite(ik.solve(T[b], int(branches[b]))[0]).all(axis=-1) for b in range(B)]
+    )
     assert ok[4:].mean() > 0.7 and ok[4:].mean() >= one[4:].mean() - 0.05
 
 
@@ -304,6 +346,8 @@ def test_rotation_vector_is_accurate_from_tiny_angles_to_pi() -> None:
     rng = np.random.default_rng(8)
     axes = rng.normal(size=(400, 3))
     axes /= np.linalg.norm(axes, axis=1, keepdims=True)
-    angles = np.concatenate([10.0 ** rng.uniform(-12, -1, 200), rng.uniform(0.1, np.pi - 1e-9, 200)])
+    angles = np.concatenate(
+        [10.0 ** rng.uniform(-12, -1, 200), rng.uniform(0.1, np.pi - 1e-9, 200)]
+    )
     v = rotation_vector(axis_angle_to_matrix(axes, angles))
     np.testing.assert_allclose(v, axes * angles[:, None], rtol=1e-7, atol=1e-15)
