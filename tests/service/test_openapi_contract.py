@@ -27,9 +27,12 @@ import hypothesis
 import hypothesis.stateful
 import pytest
 import schemathesis
+import schemathesis.engine
 from fastapi import FastAPI
 from fastapi.testclient import TestClient
 from pydantic import SecretStr
+from schemathesis.engine import Status as EngineStatus
+from schemathesis.engine import events as engine_events
 
 from engine import solve_job
 from schemas.job import EXAMPLE_JOB, parse_job
@@ -154,24 +157,52 @@ def contract_app(contract_store: Store) -> FastAPI:
 
 @pytest.fixture(scope="module")
 def contract_schema(contract_app: FastAPI) -> Any:
-    """The committed document, sending its requests to the app (and its auth probes too)."""
-    config = contract_config(KEY_AUTH)
-    schema = schemathesis.openapi.from_dict(COMMITTED, config=config)
+    """The committed document, sending its requests (and its checks' own probes) to the app."""
+    schema = schemathesis.openapi.from_dict(COMMITTED, config=contract_config(KEY_AUTH))
     schema.app = contract_app
     return schema
 
 
-LAZY_SCHEMA = schemathesis.pytest.from_fixture("contract_schema")
+def engine_failures(schema: Any) -> list[str]:
+    """Run schemathesis's own engine (what ``schemathesis run`` runs) over ``schema`` and say
+    what failed: each failed check with the request that reproduces it, and any error.
+
+    The engine runs the phases the config enables with every check; pytest only reports. (Its
+    pytest plugin is not used: the lazy loader renames pytest's items through an attribute that
+    pytest 9.1 removed, and the eager one builds every operation's cases at collection time,
+    about 35 s of every test run here.)
+    """
+    found: list[str] = []
+    for event in schemathesis.engine.from_schema(schema).execute():
+        if isinstance(event, engine_events.ScenarioFinished) and event.status in (
+            EngineStatus.FAILURE,
+            EngineStatus.ERROR,
+        ):
+            for _case_id, nodes in event.recorder.checks.items():
+                for node in nodes:
+                    if node.failure_info is None:
+                        continue
+                    failure = node.failure_info.failure
+                    found.append(
+                        f"[{event.phase.name}] {event.label}: {node.name}: {failure.title}: "
+                        f"{failure.message}\n    {node.failure_info.code_sample}"
+                    )
+            if not found:
+                found.append(f"[{event.phase.name}] {event.label}: {event.status} (no check named)")
+        elif isinstance(event, engine_events.NonFatalError):
+            found.append(f"{event.label}: {event.info.title}: {event.value!r}")
+        elif isinstance(event, engine_events.FatalError):
+            found.append(f"schemathesis stopped: {event.exception!r}")
+    return found
 
 
-@LAZY_SCHEMA.parametrize()
-@hypothesis.settings(
-    deadline=None,
-    suppress_health_check=list(hypothesis.HealthCheck),
-    database=None,
-)
-def test_api_conforms_to_the_committed_contract(case: Any) -> None:
-    case.call_and_validate()
+@pytest.mark.slow
+def test_api_conforms_to_the_committed_contract(contract_schema: Any) -> None:
+    """The example, coverage and fuzzing phases on every operation, every default check; the
+    message lists each failure with the request that reproduces it."""
+    contract_schema.config.phases.update(phases=["examples", "coverage", "fuzzing"])
+    failures = engine_failures(contract_schema)
+    assert not failures, "\n".join(failures)
 
 
 # ------------------------------------------------------------------------------ stateful
@@ -191,6 +222,7 @@ def flow(tmp_path: Path) -> Iterator[tuple[TestClient, Store, Any]]:
         store.close()
 
 
+@pytest.mark.slow
 def test_flow_create_poll_solve_fetch_cancel_delete(flow: tuple[TestClient, Store, Any]) -> None:
     """The life of two jobs over HTTP, each answer checked against the committed contract; the
     worker's part is played here with the real store and the real engine."""
@@ -238,6 +270,7 @@ def test_flow_create_poll_solve_fetch_cancel_delete(flow: tuple[TestClient, Stor
     assert call("getJob", "GET", job["links"]["self"]).status_code == 404
 
 
+@pytest.mark.slow
 def test_schemathesis_follows_the_links_of_the_contract(
     contract_schema: Any, contract_store: Store
 ) -> None:
