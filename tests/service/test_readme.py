@@ -18,5 +18,14 @@ def test_every_setting_is_in_the_readme_table_and_nothing_else() -> None:
 
 def test_the_first_command_runs_the_service_demo() -> None:
     text = README.read_text()
-    assert "python3 -m pip install -e . && cellplace demo" in text
-    assert "python3 -m pip install -e '.[test]' && python3 -m pytest -q" in text
+    assert "python3 -m pip install -c requirements.lock -e . && cellplace demo" in text
+    assert (
+        "python3 -m pip install -c requirements.lock -e '.[test]' && python3 -m pytest -q" in text
+    )
+
+
+def test_ci_runs_the_readme_test_command_and_the_checks() -> None:
+    ci = (README.parent / ".ci" / "run").read_text()
+    assert "python3 -m pip install -c requirements.lock -e '.[test]' && python3 -m pytest -q" in ci
+    for check in (".ci/lock --check", "ruff check", "ruff format --check", "mypy"):
+        assert check in ci, check
