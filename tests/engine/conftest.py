@@ -57,12 +57,18 @@ def _recheck(job: Job, result: Result, robot_id: str | None = None) -> None:
     worst_p = worst_r = 0.0
     for s in result.trajectory:
         q = np.array(s.q)
-        assert np.all(q >= robot.lower - 1e-9) and np.all(q <= robot.upper + 1e-9), (s.segment, s.r, q)
+        assert np.all(q >= robot.lower - 1e-9) and np.all(q <= robot.upper + 1e-9), (
+            s.segment,
+            s.r,
+            q,
+        )
         pin.framesForwardKinematics(model, data, q)
         T = data.oMf[tool0].homogeneous
         target = part @ _drive(frames[s.segment], frames[s.segment + 1], s.r) @ tcp_inv
         worst_p = max(worst_p, float(np.linalg.norm(T[:3, 3] - target[:3, 3])))
-        worst_r = max(worst_r, float(Rotation.from_matrix(T[:3, :3].T @ target[:3, :3]).magnitude()))
+        worst_r = max(
+            worst_r, float(Rotation.from_matrix(T[:3, :3].T @ target[:3, :3]).magnitude())
+        )
     assert worst_p < 1e-4 and worst_r < 1e-3, (worst_p, worst_r)
     # The trajectory covers the whole path, end to end.
     assert result.trajectory[0].segment == 0 and result.trajectory[0].r == 0.0

@@ -10,11 +10,20 @@ from engine.errors import RobotNotFound
 from engine.robots.catalog import describe, load_robot, robot_ids
 from engine.robots.pinocchio_model import build_pinocchio_model
 
-REQUIRED = {"ur5", "ur10", "ur5e", "ur10e", "kuka_kr6_r900", "abb_irb2400", "fanuc_m10ia", "staubli_tx2_90"}
+REQUIRED = {
+    "ur5",
+    "ur10",
+    "ur5e",
+    "ur10e",
+    "kuka_kr6_r900",
+    "abb_irb2400",
+    "fanuc_m10ia",
+    "staubli_tx2_90",
+}
 
 
 def test_catalog_has_the_required_arms() -> None:
-    assert REQUIRED <= set(robot_ids())
+    assert set(robot_ids()) >= REQUIRED
 
 
 @pytest.mark.parametrize("robot_id", robot_ids())
@@ -32,7 +41,9 @@ def test_chain_matches_pinocchio_forward_and_jacobian(robot_id: str) -> None:
         assert np.max(np.abs(data.oMf[tool0].homogeneous - F[k])) < 1e-12
         Jp = pin.computeFrameJacobian(model, data, q[k], tool0, pin.LOCAL_WORLD_ALIGNED)
         assert np.max(np.abs(Jp - J[k])) < 1e-12
-    assert np.allclose(model.lowerPositionLimit, m.lower) and np.allclose(model.upperPositionLimit, m.upper)
+    assert np.allclose(model.lowerPositionLimit, m.lower) and np.allclose(
+        model.upperPositionLimit, m.upper
+    )
     assert np.allclose(model.velocityLimit, m.velocity)
 
 
@@ -76,7 +87,9 @@ def test_unknown_robot_lists_known_ids() -> None:
 def test_describe_lists_joints_and_reach() -> None:
     d = describe("ur5e")
     assert d["id"] == "ur5e" and d["kinematics"] == "ur" and len(d["joints"]) == 6
-    assert d["joints"][2]["name"] == "elbow_joint" and d["joints"][2]["upper"] == pytest.approx(np.pi)
+    assert d["joints"][2]["name"] == "elbow_joint" and d["joints"][2]["upper"] == pytest.approx(
+        np.pi
+    )
     assert d["reach"] == pytest.approx(load_robot("ur5e").reach)
     assert describe("kuka_kr6_r900")["joints"][0]["lower"] == pytest.approx(np.radians(-170))
 
@@ -84,4 +97,6 @@ def test_describe_lists_joints_and_reach() -> None:
 def test_ur5_matches_published_zero_pose() -> None:
     """UR5 DH at q = 0: tool0 at (a2 + a3, -(d4 + d6), d1 - d5) in DH frame 0."""
     T = load_robot("ur5").chain.forward(np.zeros(6))
-    assert np.allclose(T[:3, 3], [-0.425 - 0.39225, -(0.10915 + 0.0823), 0.089159 - 0.09465], atol=1e-12)
+    assert np.allclose(
+        T[:3, 3], [-0.425 - 0.39225, -(0.10915 + 0.0823), 0.089159 - 0.09465], atol=1e-12
+    )

@@ -296,7 +296,9 @@ def _random_scene(part: PartGeometry) -> CollisionScene:
     return CollisionScene(shapes, [[0, 2], [0, 3], [1, 3]], part, env)
 
 
-def _random_arm_frames(rng: np.random.Generator, n: int, spread: float) -> tuple[np.ndarray, np.ndarray]:
+def _random_arm_frames(
+    rng: np.random.Generator, n: int, spread: float
+) -> tuple[np.ndarray, np.ndarray]:
     """Frames ``(n, 3, 4, 4)`` of :func:`_random_scene`'s two links (link 1 at a random pose
     within ``spread``, link 2 turned anyhow at its end) and random part poses ``(n, 4, 4)``."""
     F = np.tile(np.eye(4), (n, 3, 1, 1))
@@ -338,7 +340,11 @@ def test_prefilter_never_changes_distances_below_exact_below(part_kind):
 
 @pytest.mark.parametrize("part_kind", ["box", "l"])
 def test_nearest_gives_the_exact_minimum_and_closest_pair_everywhere(part_kind):
-    part = PartGeometry.from_box([0.3, 0.2, 0.1]) if part_kind == "box" else PartGeometry.from_mesh(l_mesh())
+    part = (
+        PartGeometry.from_box([0.3, 0.2, 0.1])
+        if part_kind == "box"
+        else PartGeometry.from_mesh(l_mesh())
+    )
     scene = _random_scene(part)
     F, poses = _random_arm_frames(np.random.default_rng(9), 200, 0.6)
     exact = scene.distances(F, poses, exact_below=None)

@@ -175,7 +175,7 @@ def test_validation_errors() -> None:
     with pytest.raises(InvalidJob) as info:
         load_mesh(b"v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 4\n", "obj", "m")
     assert info.value.field == "part.mesh.data_base64" and "line 4" in info.value.message
-    with pytest.raises(InvalidJob, match="no .*triangles"):
+    with pytest.raises(InvalidJob, match=r"no .*triangles"):
         load_mesh(b"v 0 0 0\nv 1 0 0\n", "obj", "m")
     with pytest.raises(InvalidJob, match="not finite"):
         load_mesh(b"v 0 0 0\nv nan 0 0\nv 0 1 0\nf 1 2 3\n", "obj", "m")

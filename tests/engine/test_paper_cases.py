@@ -18,6 +18,8 @@ from engine import solve_job
 from schemas.job import Job, parse_job
 from schemas.result import Result
 
+pytestmark = pytest.mark.slow  # full solves of the paper's examples
+
 Recheck = Callable[..., None]
 
 EXAMPLES = Path(__file__).resolve().parents[2] / "examples"
@@ -75,8 +77,16 @@ def test_extended_part_moves_away_and_keeps_the_safe_distance(
     job = _job("paper_extended_part")
     # At the first optimum the extended part collides with the robot (the premise of Fig. 6).
     problem = build_problem(job)
-    X1 = np.array([first.placement.x, first.placement.y, first.placement.z,
-                   first.placement.roll, first.placement.pitch, first.placement.yaw])
+    X1 = np.array(
+        [
+            first.placement.x,
+            first.placement.y,
+            first.placement.z,
+            first.placement.roll,
+            first.placement.pitch,
+            first.placement.yaw,
+        ]
+    )
     at_first = evaluate(problem, X1[None], first.branch.index, exact_below=None)
     assert float(np.min(at_first.clearance)) < job.collision.safe_distance
 

@@ -29,10 +29,12 @@ def _random_path(rng: np.random.Generator, count: int) -> np.ndarray:
 
 def _reference_poses(frames: np.ndarray, segment: np.ndarray, r: np.ndarray) -> np.ndarray:
     """[point(k)][D(r)] one sample at a time from :class:`DriveTransform` (eq. 3, 6)."""
-    return np.array([
-        frames[k] @ DriveTransform.between(frames[k], frames[k + 1]).at(np.array(rk))
-        for k, rk in zip(segment, r)
-    ])
+    return np.array(
+        [
+            frames[k] @ DriveTransform.between(frames[k], frames[k + 1]).at(np.array(rk))
+            for k, rk in zip(segment, r)
+        ]
+    )
 
 
 def test_drive_transform_is_a_line_and_a_turn_about_one_axis() -> None:
@@ -61,7 +63,7 @@ def test_quadrature_samples_follow_the_drive_transforms(per_segment: int) -> Non
     # The weights integrate 1 over every segment: their sum is the number of segments.
     assert s.weights.sum() == pytest.approx(segments, abs=1e-12)
     nodes, weights = lobatto_rule(per_segment)
-    np.testing.assert_allclose(s.r[s.segment == 2][-len(nodes) + shared:], nodes[shared:])
+    np.testing.assert_allclose(s.r[s.segment == 2][-len(nodes) + shared :], nodes[shared:])
     if shared:
         # The path frames are samples, shared by neighbouring segments with both end weights.
         at_frame = np.isclose(s.r, 0.0) | np.isclose(s.r, 1.0)

@@ -56,6 +56,7 @@ def test_per_row_branches_equal_one_call_per_branch(extended: Problem) -> None:
         np.testing.assert_array_equal(mixed.clearance[rows], alone.clearance)
 
 
+@pytest.mark.slow
 def test_stencils_of_k_rows_give_the_objective_of_plain_rows(extended: Problem) -> None:
     # The box seam's optimum buries the tool in the extended part's post (the paper's case).
     first = solve(_problem("examples/paper_box_seam.json")).best
@@ -132,8 +133,9 @@ def test_starts_skip_only_the_collision_round_of_branches_screening_drops(bounde
     # Every branch whose start changed is dropped by screening at its first step, with the
     # start it got and with the start the full ranking gives it; the others screen alike.
     for starts in (full, pruned):
-        out = screen_branches(coarse, branches, np.stack([X[0] for X in starts]),
-                              time.monotonic() + 60.0, 8, keep=2)
+        out = screen_branches(
+            coarse, branches, np.stack([X[0] for X in starts]), time.monotonic() + 60.0, 8, keep=2
+        )
         for i in set(range(8)) - set(same):
             assert out[i].iterations == 0 and "dropped" in out[i].message
         kept = {i: o for i, o in enumerate(out) if i in same}
@@ -153,10 +155,19 @@ def test_screening_stops_at_the_deadline(bounded: Problem) -> None:
 
 
 def _screened(branch: int, F: float) -> BranchOutcome:
-    ev = Evaluation(q=np.zeros((1, 2, 6)), reachable=np.ones((1, 2), bool),
-                    residual=np.zeros((1, 2)), det_j=np.ones((1, 2)),
-                    joint_violation=np.zeros((1, 2)), clearance=None, f_m=np.array([F]),
-                    f_j=np.zeros(1), f_ca=np.zeros(1), f_u=np.zeros(1), f_reach=np.zeros(1))
+    ev = Evaluation(
+        q=np.zeros((1, 2, 6)),
+        reachable=np.ones((1, 2), bool),
+        residual=np.zeros((1, 2)),
+        det_j=np.ones((1, 2)),
+        joint_violation=np.zeros((1, 2)),
+        clearance=None,
+        f_m=np.array([F]),
+        f_j=np.zeros(1),
+        f_ca=np.zeros(1),
+        f_u=np.zeros(1),
+        f_reach=np.zeros(1),
+    )
     return BranchOutcome(branch, np.zeros(6), ev, 1.0, 1, 8, 40, True)
 
 
@@ -166,8 +177,10 @@ def test_refine_skips_wrist_twins_and_hopeless_branches() -> None:
     def branches(outcomes: list[BranchOutcome]) -> list[int]:
         return [o.branch for o in outcomes]
 
-    screened = [_screened(b, F) for b, F in
-                [(0, 152.0), (1, 151.0), (2, 9e5), (4, 157.0), (5, 151.2), (6, 2e4)]]
+    screened = [
+        _screened(b, F)
+        for b, F in [(0, 152.0), (1, 151.0), (2, 9e5), (4, 157.0), (5, 151.2), (6, 2e4)]
+    ]
     # 1 and 5 are twins (the same f_m everywhere): the second run goes to the next arm, 0;
     # 5 and 4 wait in reserve. Branches over DROP_FACTOR x the best (2, 6) are not viable.
     chosen, reserve = _refine_choice(screened, 2, twin)

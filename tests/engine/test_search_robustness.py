@@ -10,9 +10,13 @@ from __future__ import annotations
 from dataclasses import replace
 from pathlib import Path
 
+import pytest
+
 from engine import solve
 from engine.problem import build_problem
 from schemas.job import parse_job
+
+pytestmark = pytest.mark.slow  # full solves from several seeds
 
 JOB = Path(__file__).resolve().parents[2] / "bench" / "jobs" / "kuka_straight.json"
 

@@ -28,27 +28,45 @@ def _origin(T: np.ndarray) -> str:
 def ur5_urdf(extra_joint: str = "", joint_type: str = "revolute", n_joints: int = 6) -> str:
     """The catalog UR5 as URDF, with a fixed mount link before joint 1 and primitive collisions."""
     m = load_robot("ur5")
-    parts = ['<?xml version="1.0"?>', '<robot name="ur5_test">', '<link name="base_link">',
-             '<collision><geometry><cylinder radius="0.076" length="0.09"/></geometry></collision></link>',
-             '<link name="mount"/>',
-             '<joint name="mount_fixed" type="fixed"><parent link="base_link"/><child link="mount"/>'
-             '<origin xyz="0 0 0" rpy="0 0 0"/></joint>']
+    parts = [
+        '<?xml version="1.0"?>',
+        '<robot name="ur5_test">',
+        '<link name="base_link">',
+        '<collision><geometry><cylinder radius="0.076" length="0.09"/></geometry></collision></link>',
+        '<link name="mount"/>',
+        '<joint name="mount_fixed" type="fixed"><parent link="base_link"/><child link="mount"/>'
+        '<origin xyz="0 0 0" rpy="0 0 0"/></joint>',
+    ]
     parent = "mount"
     for i in range(n_joints):
         child = f"link_{i + 1}"
-        geom = {1: '<box size="0.1 0.12 0.4"/>', 2: '<sphere radius="0.05"/>',
-                3: '<mesh filename="package://x/link.stl"/>'}.get(i, '<cylinder radius="0.04" length="0.1"/>')
-        parts.append(f'<link name="{child}"><collision><geometry>{geom}</geometry></collision></link>')
+        geom = {
+            1: '<box size="0.1 0.12 0.4"/>',
+            2: '<sphere radius="0.05"/>',
+            3: '<mesh filename="package://x/link.stl"/>',
+        }.get(i, '<cylinder radius="0.04" length="0.1"/>')
+        parts.append(
+            f'<link name="{child}"><collision><geometry>{geom}</geometry></collision></link>'
+        )
         jtype = joint_type if i == 1 else "revolute"
-        lim = "" if jtype == "continuous" else (
-            f'<limit lower="{float(m.lower[i])!r}" upper="{float(m.upper[i])!r}" effort="1" '
-            f'velocity="{float(m.velocity[i])!r}"/>')
-        parts.append(f'<joint name="joint_{i + 1}" type="{jtype}"><parent link="{parent}"/>'
-                     f'<child link="{child}"/>{_origin(m.chain.origins[i])}<axis xyz="0 0 1"/>{lim}</joint>')
+        lim = (
+            ""
+            if jtype == "continuous"
+            else (
+                f'<limit lower="{float(m.lower[i])!r}" upper="{float(m.upper[i])!r}" effort="1" '
+                f'velocity="{float(m.velocity[i])!r}"/>'
+            )
+        )
+        parts.append(
+            f'<joint name="joint_{i + 1}" type="{jtype}"><parent link="{parent}"/>'
+            f'<child link="{child}"/>{_origin(m.chain.origins[i])}<axis xyz="0 0 1"/>{lim}</joint>'
+        )
         parent = child
     parts.append('<link name="tool0"/>')
-    parts.append(f'<joint name="flange" type="fixed"><parent link="{parent}"/><child link="tool0"/>'
-                 f'{_origin(m.chain.flange)}</joint>')
+    parts.append(
+        f'<joint name="flange" type="fixed"><parent link="{parent}"/><child link="tool0"/>'
+        f"{_origin(m.chain.flange)}</joint>"
+    )
     parts.append(extra_joint)
     parts.append("</robot>")
     return "\n".join(parts)
@@ -121,7 +139,9 @@ def test_out_of_reach_pose_stops_early_at_the_nearest_reachable_pose(monkeypatch
 
 def test_continuous_joint_gets_two_pi_limits() -> None:
     robot = load_urdf_robot(ur5_urdf(joint_type="continuous"))
-    assert robot.lower[1] == pytest.approx(-2 * np.pi) and robot.upper[1] == pytest.approx(2 * np.pi)
+    assert robot.lower[1] == pytest.approx(-2 * np.pi) and robot.upper[1] == pytest.approx(
+        2 * np.pi
+    )
 
 
 def test_errors_name_the_problem() -> None:
@@ -144,6 +164,7 @@ def test_errors_name_the_problem() -> None:
         load_urdf_robot('<robot name="my_arm">...</robot>')
 
 
+@pytest.mark.slow
 def test_an_arm_from_urdf_solves_the_box_seam_end_to_end(recheck) -> None:
     """A custom arm (the UR5 written as URDF, numerical IK) solves part of the paper's box seam;
     the answer re-checks against the catalog UR5's kinematics, which the URDF loader does not
@@ -181,9 +202,15 @@ def test_compiled_rotation_log_matches_rotation_vector() -> None:
     axes = rng.normal(size=(400, 3))
     axes[:12] = np.eye(3)[np.arange(12) % 3]  # equal diagonal entries of (R + I) / 2 at pi
     axes /= np.linalg.norm(axes, axis=1, keepdims=True)
-    angles = np.concatenate([np.zeros(4), 10.0 ** rng.uniform(-15, -1, 96),
-                             rng.uniform(0.1, 3.0, 100),
-                             np.pi - 10.0 ** rng.uniform(-16, -1, 190), np.full(10, np.pi)])
+    angles = np.concatenate(
+        [
+            np.zeros(4),
+            10.0 ** rng.uniform(-15, -1, 96),
+            rng.uniform(0.1, 3.0, 100),
+            np.pi - 10.0 ** rng.uniform(-16, -1, 190),
+            np.full(10, np.pi),
+        ]
+    )
     R = axis_angle_to_matrix(axes, angles)
     out = np.zeros((R.shape[0], 6))
     for i in range(R.shape[0]):

@@ -223,6 +223,7 @@ def test_bad_list_parameters_are_422_naming_them(
 # --------------------------------------------------------------------- worker side, result
 
 
+@pytest.mark.slow
 def test_progress_then_result_once_succeeded(
     client: TestClient, store: Store, solved: dict[str, Any]
 ) -> None:
@@ -316,7 +317,9 @@ def test_json_types_are_strict_as_the_schema_says(client: TestClient) -> None:
     doc = job_doc()
     doc["tool"]["tip_exempt_radius"] = False  # lax pydantic would read 0.0
     assert_problem(client.post("/v1/jobs", json=doc), 422, "tool.tip_exempt_radius")
-    assert_problem(client.post("/v1/jobs", json=job_doc(options={"seed": "3"})), 422, "options.seed")
+    assert_problem(
+        client.post("/v1/jobs", json=job_doc(options={"seed": "3"})), 422, "options.seed"
+    )
     doc = job_doc()
     doc["path"]["frames"][0]["position"] = [0, 0, 0]  # integers are numbers
     assert client.post("/v1/jobs", json=doc).status_code == 202

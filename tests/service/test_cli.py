@@ -14,7 +14,10 @@ from service.cli import EXIT_FEASIBLE, EXIT_INFEASIBLE, EXIT_INVALID, main
 EXAMPLES = Path(__file__).resolve().parents[2] / "examples"
 
 
-def test_solve_writes_result_and_exits_zero_when_feasible(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+@pytest.mark.slow
+def test_solve_writes_result_and_exits_zero_when_feasible(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     code = main(["solve", str(EXAMPLES / "paper_flat_table.json"), "--out", str(tmp_path)])
     assert code == EXIT_FEASIBLE
     result = json.loads((tmp_path / "result.json").read_text())
@@ -25,7 +28,9 @@ def test_solve_writes_result_and_exits_zero_when_feasible(tmp_path: Path, capsys
     assert "iteration" in captured.err  # progress on stderr
 
 
-def test_invalid_job_exits_two_and_names_the_field(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+def test_invalid_job_exits_two_and_names_the_field(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     job = json.loads((EXAMPLES / "paper_box_seam.json").read_text())
     job["path"]["frames"][2]["quat_wxyz"] = [1.0, 1.0, 0.0, 0.0]
     bad = tmp_path / "bad.json"
@@ -36,7 +41,9 @@ def test_invalid_job_exits_two_and_names_the_field(tmp_path: Path, capsys: pytes
     assert not (tmp_path / "out" / "result.json").exists()
 
 
-def test_unknown_robot_lists_the_known_ones(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+def test_unknown_robot_lists_the_known_ones(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     job = json.loads((EXAMPLES / "paper_box_seam.json").read_text())
     job["robot"] = {"id": "ur11"}
     bad = tmp_path / "bad.json"
@@ -46,7 +53,9 @@ def test_unknown_robot_lists_the_known_ones(tmp_path: Path, capsys: pytest.Captu
     assert "robot 'ur11' not found" in err and "ur5e" in err and "kuka_kr6_r900" in err
 
 
-def test_missing_file_and_bad_json_are_invalid_input(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+def test_missing_file_and_bad_json_are_invalid_input(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     assert main(["solve", str(tmp_path / "nope.json"), "--out", str(tmp_path)]) == EXIT_INVALID
     broken = tmp_path / "broken.json"
     broken.write_text("{not json")
@@ -54,7 +63,10 @@ def test_missing_file_and_bad_json_are_invalid_input(tmp_path: Path, capsys: pyt
     assert "error" in capsys.readouterr().err
 
 
-def test_infeasible_job_exits_three_with_a_diagnosis(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+@pytest.mark.slow
+def test_infeasible_job_exits_three_with_a_diagnosis(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     job = json.loads((EXAMPLES / "paper_unreachable.json").read_text())
     job["options"]["time_limit_s"] = 5
     path = tmp_path / "far.json"
@@ -65,10 +77,24 @@ def test_infeasible_job_exits_three_with_a_diagnosis(tmp_path: Path, capsys: pyt
     assert "reach" in capsys.readouterr().out
 
 
+@pytest.mark.slow
 def test_robots_lists_the_catalog_as_a_real_process() -> None:
-    out = subprocess.run([sys.executable, "-m", "service.cli", "robots", "--json"],
-                         capture_output=True, text=True, check=True, cwd=EXAMPLES.parent).stdout
+    out = subprocess.run(
+        [sys.executable, "-m", "service.cli", "robots", "--json"],
+        capture_output=True,
+        text=True,
+        check=True,
+        cwd=EXAMPLES.parent,
+    ).stdout
     rows = {r["id"]: r for r in json.loads(out)}
-    assert {"ur5", "ur10", "ur5e", "ur10e", "kuka_kr6_r900", "abb_irb2400", "fanuc_m10ia",
-            "staubli_tx2_90"} <= set(rows)
+    assert {
+        "ur5",
+        "ur10",
+        "ur5e",
+        "ur10e",
+        "kuka_kr6_r900",
+        "abb_irb2400",
+        "fanuc_m10ia",
+        "staubli_tx2_90",
+    } <= set(rows)
     assert all(len(r["joints"]) == 6 for r in rows.values())

@@ -30,6 +30,8 @@ import pytest
 
 from service.cli import EXIT_FEASIBLE, EXIT_INVALID
 
+pytestmark = pytest.mark.slow  # a real `cellplace serve` and CLI processes
+
 REPO = Path(__file__).resolve().parents[2]
 FLAT_TABLE = REPO / "examples" / "paper_flat_table.json"
 API_KEY = "e2e-key-0123456789"
@@ -268,7 +270,7 @@ def test_restart_with_queued_jobs_loses_none(
         listed = client.get("/v1/jobs").json()
     assert all(r["feasible"] for r in results)
     assert results[0]["placement"] == results[1]["placement"] == results[2]["placement"]
-    assert {i for i in ids} <= {j["id"] for j in listed["items"]}
+    assert set(ids) <= {j["id"] for j in listed["items"]}
     assert restarted.terminate() == 0
 
 
@@ -292,9 +294,24 @@ def test_demo_starts_the_service_submits_over_http_and_stops_it(tmp_path: Path) 
     """The README's first command: ``cellplace demo`` runs the whole product and cleans up."""
     out = tmp_path / "out"
     done = subprocess.run(
-        [sys.executable, "-m", "service.cli", "demo", str(FLAT_TABLE), "--out", str(out),
-         "--data-dir", str(tmp_path / "data"), "--workers", "1"],
-        env=clean_environment(), cwd=REPO, capture_output=True, text=True, timeout=180,
+        [
+            sys.executable,
+            "-m",
+            "service.cli",
+            "demo",
+            str(FLAT_TABLE),
+            "--out",
+            str(out),
+            "--data-dir",
+            str(tmp_path / "data"),
+            "--workers",
+            "1",
+        ],
+        env=clean_environment(),
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=180,
     )
     assert done.returncode == EXIT_FEASIBLE, done.stderr[-2000:]
     result = json.loads((out / "result.json").read_text())
@@ -321,8 +338,11 @@ def test_a_store_that_cannot_open_is_one_line_not_a_traceback(
 ) -> None:
     done = subprocess.run(
         [sys.executable, "-m", "service.cli", "serve", "--port", "0", "--workers", "0"],
-        env=clean_environment(CELLPLACE_DATABASE_URL=url), cwd=REPO, capture_output=True,
-        text=True, timeout=60,
+        env=clean_environment(CELLPLACE_DATABASE_URL=url),
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=60,
     )
     assert done.returncode == 1
     assert says in done.stderr and "Traceback" not in done.stderr

@@ -56,7 +56,7 @@ def race(workers: int, action: Callable[[int], T]) -> list[T]:
         try:
             barrier.wait()
             out[i] = action(i)
-        except Exception as exc:  # noqa: BLE001 - re-raised in the test's thread below
+        except Exception as exc:
             errors.append(exc)
 
     threads = [threading.Thread(target=run, args=(i,)) for i in range(workers)]
@@ -106,7 +106,7 @@ def test_a_fresh_database_is_migrated_from_nothing(tmp_path: Any) -> None:
     store = Store(f"sqlite:///{path}")
     store.migrate()
     assert store.ping()
-    assert store.count_by_status() == {status: 0 for status in JobStatus}
+    assert store.count_by_status() == dict.fromkeys(JobStatus, 0)
     store.close()
     assert path.exists()
 
@@ -122,7 +122,7 @@ def test_sqlite_connections_use_wal_foreign_keys_and_a_busy_timeout(tmp_path: An
 
 
 def test_unsupported_url_says_what_is_supported() -> None:
-    with pytest.raises(ValueError, match="sqlite.*postgresql"):
+    with pytest.raises(ValueError, match=r"sqlite.*postgresql"):
         Store("mysql://root@localhost/x")
 
 
@@ -441,6 +441,7 @@ def _drain_in_child(store: Store, worker: str, out: Any) -> None:
     out.put(taken)
 
 
+@pytest.mark.slow
 def test_worker_processes_forked_from_a_used_store_claim_every_job_exactly_once(
     store: Store,
 ) -> None:

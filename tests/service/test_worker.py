@@ -221,6 +221,7 @@ def workers(tmp_path: Path) -> Iterator[Callable[[Settings, str], WorkerProcess]
 # ------------------------------------------------------------------------------- tests
 
 
+@pytest.mark.slow
 def test_worker_process_solves_like_the_engine_in_process(
     store: Store,
     settings: Settings,
@@ -245,6 +246,7 @@ def test_worker_process_solves_like_the_engine_in_process(
     assert "stopped after 1 jobs" in w.output()
 
 
+@pytest.mark.slow
 def test_cancel_stops_a_running_job_and_the_worker_takes_the_next(
     store: Store,
     settings: Settings,
@@ -263,6 +265,7 @@ def test_cancel_stops_a_running_job_and_the_worker_takes_the_next(
     assert done.status is JobStatus.SUCCEEDED and w.process.poll() is None
 
 
+@pytest.mark.slow
 def test_kill_9_mid_job_the_job_is_claimed_again_and_finishes_once(
     store: Store,
     settings: Settings,
@@ -284,6 +287,7 @@ def test_kill_9_mid_job_the_job_is_claimed_again_and_finishes_once(
     assert Result.model_validate(store.get_result(TENANT, job.id)).feasible
 
 
+@pytest.mark.slow
 def test_failing_jobs_are_failed_with_a_problem_and_the_worker_goes_on(
     sqlite_store: Store,
     sqlite_settings: Settings,
@@ -395,6 +399,7 @@ def test_solver_errors_say_what_without_a_traceback() -> None:
     assert "Traceback" not in json.dumps(problem) and ".py" not in json.dumps(problem)
 
 
+@pytest.mark.slow
 def test_supervisor_restarts_dead_workers_and_kills_an_overdue_one(
     sqlite_store: Store,
     sqlite_settings: Settings,
@@ -430,6 +435,7 @@ def test_supervisor_restarts_dead_workers_and_kills_an_overdue_one(
     assert supervisor.alive_count() == 0
 
 
+@pytest.mark.slow
 def test_stop_lets_a_running_job_finish_or_gives_it_back(
     sqlite_store: Store,
     sqlite_settings: Settings,
