@@ -32,7 +32,9 @@ from scipy.optimize import differential_evolution, minimize
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from bench.common import (  # noqa: E402
+import contextlib
+
+from bench.common import (
     BEST_KNOWN,
     BudgetExhausted,
     TimedObjective,
@@ -41,17 +43,18 @@ from bench.common import (  # noqa: E402
     load_problem,
     search_bounds,
 )
-from engine import solve  # noqa: E402
-from engine.certify import certify  # noqa: E402
-from engine.objective import evaluate  # noqa: E402
-from engine.problem import Problem  # noqa: E402
-from engine.sumt import initial_placements, run_branch  # noqa: E402
+from engine import solve
+from engine.certify import certify
+from engine.objective import evaluate
+from engine.problem import Problem
+from engine.sumt import initial_placements, run_branch
 
 Candidate = tuple[np.ndarray, int, float, str]  # X (6,), branch, beta, method
 
 
-def fd_lbfgsb(problem: Problem, X: np.ndarray, branch: int, beta: float,
-              maxiter: int = 200) -> np.ndarray:
+def fd_lbfgsb(
+    problem: Problem, X: np.ndarray, branch: int, beta: float, maxiter: int = 200
+) -> np.ndarray:
     """L-BFGS-B on F from X within the search box, gradient by batched central differences."""
     v = problem.variables
     bounds = search_bounds(problem)
@@ -70,30 +73,40 @@ def fd_lbfgsb(problem: Problem, X: np.ndarray, branch: int, beta: float,
         if scale is None:
             scale = max(abs(float(F[0])), 1e-12)
         F = F / scale
-        return float(F[0]), (F[1:1 + len(z)] - F[1 + len(z):]) / (2 * h)
+        return float(F[0]), (F[1 : 1 + len(z)] - F[1 + len(z) :]) / (2 * h)
 
-    res = minimize(fun, np.clip(z0, lo, hi), jac=True, method="L-BFGS-B",
-                   bounds=list(zip(lo, hi)), options={"maxiter": maxiter, "ftol": 1e-14,
-                                                      "gtol": 1e-10})
+    res = minimize(
+        fun,
+        np.clip(z0, lo, hi),
+        jac=True,
+        method="L-BFGS-B",
+        bounds=list(zip(lo, hi)),
+        options={"maxiter": maxiter, "ftol": 1e-14, "gtol": 1e-10},
+    )
     return v.expand(res.x)
 
 
-def nelder_mead(problem: Problem, X: np.ndarray, branch: int, beta: float,
-                maxfev: int = 800) -> np.ndarray:
+def nelder_mead(
+    problem: Problem, X: np.ndarray, branch: int, beta: float, maxfev: int = 800
+) -> np.ndarray:
     """Nelder-Mead on F from X (robust where F has kinks: penalty edges, the det floor)."""
     v = problem.variables
 
     def f(z: np.ndarray) -> float:
         return float(evaluate(problem, v.expand(z)[None], branch).total(beta)[0])
 
-    res = minimize(f, v.reduce(X), method="Nelder-Mead",
-                   options={"maxfev": maxfev, "xatol": 1e-7, "fatol": 1e-10,
-                            "initial_simplex": None})
+    res = minimize(
+        f,
+        v.reduce(X),
+        method="Nelder-Mead",
+        options={"maxfev": maxfev, "xatol": 1e-7, "fatol": 1e-10, "initial_simplex": None},
+    )
     return v.clip(v.expand(res.x))
 
 
-def de_best(problem: Problem, branches: tuple[int, ...], beta: float, budget_s: float,
-            seed: int) -> tuple[np.ndarray, int] | None:
+def de_best(
+    problem: Problem, branches: tuple[int, ...], beta: float, budget_s: float, seed: int
+) -> tuple[np.ndarray, int] | None:
     """Best point and branch of a time-boxed differential evolution on F (larger population)
     over the free variables and, where there are several, the IK branch (an integer)."""
     obj = TimedObjective(problem, branches, beta, budget_s=budget_s)
@@ -103,12 +116,19 @@ def de_best(problem: Problem, branches: tuple[int, ...], beta: float, budget_s: 
         integrality = np.zeros(len(bounds), dtype=bool)
         integrality[-1] = True
     obj.start()
-    try:
-        differential_evolution(lambda x: obj(np.asarray(x).T), bounds, integrality=integrality,
-                               vectorized=True, updating="deferred", seed=seed, popsize=30,
-                               maxiter=100000, tol=1e-10, polish=False)
-    except BudgetExhausted:
-        pass
+    with contextlib.suppress(BudgetExhausted):
+        differential_evolution(
+            lambda x: obj(np.asarray(x).T),
+            bounds,
+            integrality=integrality,
+            vectorized=True,
+            updating="deferred",
+            seed=seed,
+            popsize=30,
+            maxiter=100000,
+            tol=1e-10,
+            polish=False,
+        )
     if obj.best_z is None:
         return None
     return problem.variables.expand(obj.best_z), obj.best_branch
@@ -128,6 +148,7 @@ def best_for_job(name: str, de_budget: float = 40.0, seeds: int = 3, starts: int
     engine_sols = []
     for seed in range(seeds):
         from dataclasses import replace
+
         p = replace(problem, settings=replace(problem.settings, seed=seed, time_limit_s=600.0))
         sol = solve(p)
         engine_sols.append(sol)
@@ -147,13 +168,21 @@ def best_for_job(name: str, de_budget: float = 40.0, seeds: int = 3, starts: int
         beta = max(eng.beta, beta_ref) if b == eng.branch else beta_ref
         one = de_best(problem, (b,), beta, de_budget / len(de_branches), seed=0)
         if one is not None:
-            cands.append((fd_lbfgsb(problem, one[0], b, beta), b, beta, f"DE + L-BFGS-B branch {b}"))
+            cands.append(
+                (fd_lbfgsb(problem, one[0], b, beta), b, beta, f"DE + L-BFGS-B branch {b}")
+            )
     branches = tuple(problem.settings.branches or range(n_branches))
     found = de_best(problem, branches, beta_ref, de_budget / 2, seed=0)
     if found is not None:
         X, b = found
-        cands.append((fd_lbfgsb(problem, X, b, beta_ref), b, beta_ref,
-                      f"DE over all branches + L-BFGS-B (branch {b})"))
+        cands.append(
+            (
+                fd_lbfgsb(problem, X, b, beta_ref),
+                b,
+                beta_ref,
+                f"DE over all branches + L-BFGS-B (branch {b})",
+            )
+        )
     ranked = sorted(cands, key=lambda c: _key(problem, c))
     polished: list[Candidate] = []
     for X, b, beta, method in ranked[:6]:
@@ -163,7 +192,9 @@ def best_for_job(name: str, de_budget: float = 40.0, seeds: int = 3, starts: int
     best = None
     # The certificate decides feasibility (as in engine.search): a candidate may keep a tiny
     # penalty inside the optimisation margins and still pass on the true limits.
-    for X, b, beta, method in sorted(cands + polished, key=lambda c: score(problem, c[0], c[1])[0]):
+    for X, b, _beta, method in sorted(
+        cands + polished, key=lambda c: score(problem, c[0], c[1])[0]
+    ):
         f_m, _ = score(problem, X, b)
         if not certify(problem, X, b).passed:
             continue
@@ -172,8 +203,14 @@ def best_for_job(name: str, de_budget: float = 40.0, seeds: int = 3, starts: int
     date = dt.datetime.now().astimezone().isoformat(timespec="seconds")
     elapsed = time.perf_counter() - t0
     if best is None:
-        return {"objective": None, "placement": None, "branch": None,
-                "method": "no certified candidate", "date": date, "seconds": elapsed}
+        return {
+            "objective": None,
+            "placement": None,
+            "branch": None,
+            "method": "no certified candidate",
+            "date": date,
+            "seconds": elapsed,
+        }
     X, b, f_m, method = best
     return {
         "objective": f_m,
@@ -195,8 +232,10 @@ def _key(problem: Problem, c: Candidate) -> tuple[bool, float]:
 def _worker(args: tuple[str, float]) -> tuple[str, dict]:
     name, budget = args
     entry = best_for_job(name, budget)
-    print(f"{name}: f_m {entry['objective']} ({entry['method']}, {entry['seconds']:.0f} s)",
-          flush=True)
+    print(
+        f"{name}: f_m {entry['objective']} ({entry['method']}, {entry['seconds']:.0f} s)",
+        flush=True,
+    )
     return name, entry
 
 

@@ -152,8 +152,9 @@ class TimedObjective:
             raise BudgetExhausted
         Z = np.atleast_2d(Z)
         which = np.clip(np.rint(Z[:, -1]), 0, len(self.branches) - 1).astype(int)
-        ev = evaluate(self.problem, self.problem.variables.expand(Z[:, :-1]),
-                      np.asarray(self.branches)[which])
+        ev = evaluate(
+            self.problem, self.problem.variables.expand(Z[:, :-1]), np.asarray(self.branches)[which]
+        )
         F, f_m, pen = ev.total(self.beta), ev.f_m, ev.penalty
         ok = ev.satisfied(self.problem.safe_distance)
         self.evaluations += len(Z)

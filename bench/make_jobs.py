@@ -21,7 +21,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from engine.transforms import matrix_to_quat_wxyz  # noqa: E402
+from engine.transforms import matrix_to_quat_wxyz
 
 JOBS_DIR = Path(__file__).resolve().parent / "jobs"
 
@@ -38,8 +38,10 @@ def torch_frame(position: np.ndarray, approach: np.ndarray, travel: np.ndarray) 
     y = np.cross(z, x)
     R = np.column_stack([x, y, z])
     q = matrix_to_quat_wxyz(R)
-    return {"position": [round(float(c), 9) for c in position],
-            "quat_wxyz": [round(float(c), 12) for c in q]}
+    return {
+        "position": [round(float(c), 9) for c in position],
+        "quat_wxyz": [round(float(c), 12) for c in q],
+    }
 
 
 def tilted(down: np.ndarray, toward: np.ndarray, angle_deg: float) -> np.ndarray:
@@ -73,10 +75,20 @@ def torch_tool(tcp_z: float, neck_radius: float = 0.02) -> dict[str, Any]:
     return {
         "tcp": {"position": [0.0, 0.0, tcp_z], "quat_wxyz": [1.0, 0.0, 0.0, 0.0]},
         "shapes": [
-            {"type": "capsule", "name": "torch body", "p0": [0.0, 0.0, 0.04],
-             "p1": [0.0, 0.0, tcp_z * 0.55], "radius": 0.035},
-            {"type": "capsule", "name": "torch neck", "p0": [0.0, 0.0, tcp_z * 0.55],
-             "p1": [0.0, 0.0, tcp_z - 0.01], "radius": neck_radius},
+            {
+                "type": "capsule",
+                "name": "torch body",
+                "p0": [0.0, 0.0, 0.04],
+                "p1": [0.0, 0.0, tcp_z * 0.55],
+                "radius": 0.035,
+            },
+            {
+                "type": "capsule",
+                "name": "torch neck",
+                "p0": [0.0, 0.0, tcp_z * 0.55],
+                "p1": [0.0, 0.0, tcp_z - 0.01],
+                "radius": neck_radius,
+            },
         ],
         "tip_exempt_radius": 0.02,
     }
@@ -113,7 +125,7 @@ def job_ur5e_l_seam() -> dict[str, Any]:
     pts[-1] = corners[-1]
     frames = []
     for i, p in enumerate(pts):
-        travel = (pts[min(i + 1, len(pts) - 1)] - pts[max(i - 1, 0)])
+        travel = pts[min(i + 1, len(pts) - 1)] - pts[max(i - 1, 0)]
         frames.append(torch_frame(p, tilted(DOWN, -travel, 20.0), np.array([1.0, 0.0, 0.0])))
     return {
         "name": "ur5e L seam (SD 5 mm: see bench/RESULTS.md)",
@@ -144,16 +156,27 @@ def job_abb_rectangle_cell() -> dict[str, Any]:
         "tool": torch_tool(0.25, 0.022),
         "part": {"name": "frame box", "box": {"size": size}},
         "path": {"frames": frames},
-        "environment": {"boxes": [
-            # Table top whose upper face is at z = -0.1 (the part rests on it when z = 0).
-            {"name": "table", "size": [1.2, 1.0, 0.05],
-             "pose": {"position": [1.1, 0.0, -0.125], "quat_wxyz": [1, 0, 0, 0]}},
-            {"name": "fence", "size": [0.05, 3.0, 2.0],
-             "pose": {"position": [2.1, 0.0, 0.5], "quat_wxyz": [1, 0, 0, 0]}},
-        ]},
+        "environment": {
+            "boxes": [
+                # Table top whose upper face is at z = -0.1 (the part rests on it when z = 0).
+                {
+                    "name": "table",
+                    "size": [1.2, 1.0, 0.05],
+                    "pose": {"position": [1.1, 0.0, -0.125], "quat_wxyz": [1, 0, 0, 0]},
+                },
+                {
+                    "name": "fence",
+                    "size": [0.05, 3.0, 2.0],
+                    "pose": {"position": [2.1, 0.0, 0.5], "quat_wxyz": [1, 0, 0, 0]},
+                },
+            ]
+        },
         "placement": {
-            "x": {"min": 0.7, "max": 1.5}, "y": {"min": -0.5, "max": 0.5}, "z": {"fixed": 0.0},
-            "roll": {"fixed": 0.0}, "pitch": {"fixed": 0.0},
+            "x": {"min": 0.7, "max": 1.5},
+            "y": {"min": -0.5, "max": 0.5},
+            "z": {"fixed": 0.0},
+            "roll": {"fixed": 0.0},
+            "pitch": {"fixed": 0.0},
         },
         "collision": {"enabled": True, "safe_distance": 0.01},
     }
@@ -199,8 +222,11 @@ def job_fanuc_arc() -> dict[str, Any]:
         "tool": torch_tool(0.22),
         "part": {"name": "housing box", "box": {"size": size}},
         "path": {"frames": frames},
-        "placement": {"x": {"min": 0.5, "max": 1.4}, "y": {"min": -0.6, "max": 0.6},
-                      "z": {"min": -0.6, "max": 0.6}},
+        "placement": {
+            "x": {"min": 0.5, "max": 1.4},
+            "y": {"min": -0.6, "max": 0.6},
+            "z": {"min": -0.6, "max": 0.6},
+        },
         "collision": {"enabled": True, "safe_distance": 0.01},
     }
 

@@ -45,7 +45,9 @@ from threadpoolctl import threadpool_limits
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from bench.common import (  # noqa: E402
+import contextlib
+
+from bench.common import (
     ROOT,
     BudgetExhausted,
     TimedObjective,
@@ -55,9 +57,9 @@ from bench.common import (  # noqa: E402
     search_bounds,
     write_section,
 )
-from engine import solve  # noqa: E402
-from engine.objective import evaluate  # noqa: E402
-from engine.problem import Problem, build_problem  # noqa: E402
+from engine import solve
+from engine.objective import evaluate
+from engine.problem import Problem, build_problem
 
 #: "The same objective": DE's F within 0.1 % of the engine's F (three significant figures).
 MATCH_TOLERANCE = 0.001
@@ -133,8 +135,11 @@ def describe_constraints(problem: Problem) -> str:
     """Short text of the user constraints: fixed variables and finite bounds."""
     names = ("x", "y", "z", "roll", "pitch", "yaw")
     v = problem.variables
-    parts = [f"{names[i]}=0" if v.values[i] == 0 else f"{names[i]}={v.values[i]:g}"
-             for i in range(6) if v.fixed[i]]
+    parts = [
+        f"{names[i]}=0" if v.values[i] == 0 else f"{names[i]}={v.values[i]:g}"
+        for i in range(6)
+        if v.fixed[i]
+    ]
     default = {0: (-3.0, 3.0), 1: (-3.0, 3.0), 2: (-2.0, 3.0)}
     for i in range(6):
         if v.fixed[i]:
@@ -164,8 +169,9 @@ def branch_bounds(problem: Problem) -> tuple[tuple[int, ...], np.ndarray]:
     return tuple(branches), box
 
 
-def run_de(problem: Problem, beta: float, targets: tuple[float, ...], budget_s: float,
-           seed: int) -> TimedObjective:
+def run_de(
+    problem: Problem, beta: float, targets: tuple[float, ...], budget_s: float, seed: int
+) -> TimedObjective:
     """Differential evolution on F(z, b) until ``budget_s`` is spent."""
     branches, bounds = branch_bounds(problem)
     obj = TimedObjective(problem, branches, beta, budget_s=budget_s, targets=targets)
@@ -177,18 +183,26 @@ def run_de(problem: Problem, beta: float, targets: tuple[float, ...], budget_s: 
     integrality = np.zeros(len(bounds), dtype=bool)
     integrality[-1] = True
     obj.start()
-    try:
-        differential_evolution(F, bounds, vectorized=True, updating="deferred", seed=seed,
-                               maxiter=100000, tol=0.0, atol=0.0, polish=False,
-                               integrality=integrality)
-    except BudgetExhausted:
-        pass
+    with contextlib.suppress(BudgetExhausted):
+        differential_evolution(
+            F,
+            bounds,
+            vectorized=True,
+            updating="deferred",
+            seed=seed,
+            maxiter=100000,
+            tol=0.0,
+            atol=0.0,
+            polish=False,
+            integrality=integrality,
+        )
     obj.finish()
     return obj
 
 
-def run_random(problem: Problem, beta: float, engine_s: float, budget_s: float,
-               seed: int) -> TimedObjective:
+def run_random(
+    problem: Problem, beta: float, engine_s: float, budget_s: float, seed: int
+) -> TimedObjective:
     """Uniform random search in the box and over the branches; best F at the engine's time
     and at ``budget_s``."""
     branches, bounds = branch_bounds(problem)
@@ -239,8 +253,15 @@ def median_time(times: list[float | None]) -> float | None:
     return None if math.isinf(m) else m
 
 
-def bench_job(name: str, repeats: int, de_factor: float, de_cap: float, best: dict,
-              seeds: int = 5, de_seeds: int = 3) -> JobFigures:
+def bench_job(
+    name: str,
+    repeats: int,
+    de_factor: float,
+    de_cap: float,
+    best: dict,
+    seeds: int = 5,
+    de_seeds: int = 3,
+) -> JobFigures:
     """All figures of one job."""
     job = load_job(name)
     problem = build_problem(job)
@@ -249,9 +270,12 @@ def bench_job(name: str, repeats: int, de_factor: float, de_cap: float, best: di
     o = sol.best
     F_engine = float(o.evaluation.total(o.beta)[0])
     budget = min(de_factor * engine_s, de_cap)
-    print(f"  engine {engine_s:.2f} s (runs {', '.join(f'{t:.2f}' for t in times)}), "
-          f"f_m {o.objective:.5g}, branch {o.branch}, feasible {sol.feasible}; "
-          f"baselines {budget:.1f} s each", flush=True)
+    print(
+        f"  engine {engine_s:.2f} s (runs {', '.join(f'{t:.2f}' for t in times)}), "
+        f"f_m {o.objective:.5g}, branch {o.branch}, feasible {sol.feasible}; "
+        f"baselines {budget:.1f} s each",
+        flush=True,
+    )
     tight, loose = o.objective * (1 + MATCH_TOLERANCE), o.objective * (1 + LOOSE_TOLERANCE)
     # DE is seeded: its time to the target varies by a factor 2 between seeds, so the median
     # over de_seeds runs is reported (figures of its best point: the seed-0 run).
@@ -263,20 +287,37 @@ def bench_job(name: str, repeats: int, de_factor: float, de_cap: float, best: di
     bk = best.get(name, {}).get("objective")
     seed_f_m, seed_times = seed_objectives(problem, seeds)
     return JobFigures(
-        name=name, robot=job.robot.id or "urdf", frames=len(problem.frames),
-        samples=len(problem.samples), collision=problem.scene is not None,
-        constraints=describe_constraints(problem), engine_s=engine_s, engine_times=times,
-        engine_f_m=o.objective, engine_F=F_engine, branch=o.branch, beta=o.beta,
-        feasible=sol.feasible, best_known=bk, seed_f_m=seed_f_m, seed_times=seed_times,
+        name=name,
+        robot=job.robot.id or "urdf",
+        frames=len(problem.frames),
+        samples=len(problem.samples),
+        collision=problem.scene is not None,
+        constraints=describe_constraints(problem),
+        engine_s=engine_s,
+        engine_times=times,
+        engine_f_m=o.objective,
+        engine_F=F_engine,
+        branch=o.branch,
+        beta=o.beta,
+        feasible=sol.feasible,
+        best_known=bk,
+        seed_f_m=seed_f_m,
+        seed_times=seed_times,
         de_budget_s=budget,
         de_time_to_match_s=median_time([r.time_to.get(tight) for r in runs]),
         de_time_to_loose_s=median_time([r.time_to.get(loose) for r in runs]),
         de_seed_times=[r.time_to.get(tight, math.inf) for r in runs],
-        de_branch=de.best_branch, de_F=de.best_F, de_f_m=de.best_f_m,
-        de_penalty=de.best_penalty, de_evaluations=de.evaluations,
+        de_branch=de.best_branch,
+        de_F=de.best_F,
+        de_f_m=de.best_f_m,
+        de_penalty=de.best_penalty,
+        de_evaluations=de.evaluations,
         engine_evaluations=int(sol.timings["evaluations"]),
-        rs_F_engine_budget=rs.at_checkpoint[engine_s], rs_F_de_budget=rs.best_F,
-        rs_evaluations=rs.evaluations, us_per_sample=us, us_per_sample_nocoll=us_nc,
+        rs_F_engine_budget=rs.at_checkpoint[engine_s],
+        rs_F_de_budget=rs.best_F,
+        rs_evaluations=rs.evaluations,
+        us_per_sample=us,
+        us_per_sample_nocoll=us_nc,
     )
 
 
@@ -287,11 +328,28 @@ def fmt(x: float | None, spec: str = ".4g", missing: str = "-") -> str:
     return format(x, spec)
 
 
-HEADER = ("job", "robot", "frames", "coll", "constraints", "engine s", "engine s (seeds)",
-          "engine f_m",
-          "best-known f_m", "gap %", "worst gap % (seeds)", "DE t-match s", "DE/engine", "DE/engine at 1 %",
-          "DE final F",
-          "RS F @engine t", "RS F @DE t", "us/sample", "us/sample no coll", "feasible")
+HEADER = (
+    "job",
+    "robot",
+    "frames",
+    "coll",
+    "constraints",
+    "engine s",
+    "engine s (seeds)",
+    "engine f_m",
+    "best-known f_m",
+    "gap %",
+    "worst gap % (seeds)",
+    "DE t-match s",
+    "DE/engine",
+    "DE/engine at 1 %",
+    "DE final F",
+    "RS F @engine t",
+    "RS F @DE t",
+    "us/sample",
+    "us/sample no coll",
+    "feasible",
+)
 
 
 def row(f: JobFigures) -> list[str]:
@@ -306,13 +364,30 @@ def row(f: JobFigures) -> list[str]:
         loose = f"{f.loose_ratio:.1f}"
     de_final = fmt(f.de_F) + ("" if f.de_penalty == 0 else " (pen)")
     seeds_s = statistics.median(f.seed_times) if f.seed_times else math.nan
-    return [f.name, f.robot, str(f.frames), "on" if f.collision else "off", f.constraints,
-            f"{f.engine_s:.3f}", fmt(seeds_s, ".3f"), fmt(f.engine_f_m), fmt(f.best_known), fmt(f.gap_pct, "+.2f"),
-            "a seed infeasible" if f.worst_seed_gap_pct == float("inf")
-            else fmt(f.worst_seed_gap_pct, "+.2f"),
-            de_t, ratio, loose, de_final, fmt(f.rs_F_engine_budget), fmt(f.rs_F_de_budget),
-            f"{f.us_per_sample:.1f}", f"{f.us_per_sample_nocoll:.1f}",
-            "yes" if f.feasible else "NO"]
+    return [
+        f.name,
+        f.robot,
+        str(f.frames),
+        "on" if f.collision else "off",
+        f.constraints,
+        f"{f.engine_s:.3f}",
+        fmt(seeds_s, ".3f"),
+        fmt(f.engine_f_m),
+        fmt(f.best_known),
+        fmt(f.gap_pct, "+.2f"),
+        "a seed infeasible"
+        if f.worst_seed_gap_pct == float("inf")
+        else fmt(f.worst_seed_gap_pct, "+.2f"),
+        de_t,
+        ratio,
+        loose,
+        de_final,
+        fmt(f.rs_F_engine_budget),
+        fmt(f.rs_F_de_budget),
+        f"{f.us_per_sample:.1f}",
+        f"{f.us_per_sample_nocoll:.1f}",
+        "yes" if f.feasible else "NO",
+    ]
 
 
 def markdown_table(rows: list[list[str]]) -> str:
@@ -337,8 +412,10 @@ def machine() -> str:
 
 def commit() -> str:
     """HEAD's short hash, with a note when the engine has uncommitted changes."""
+
     def git(*args: str) -> str:
         return subprocess.run(["git", *args], cwd=ROOT, capture_output=True, text=True).stdout
+
     head = git("rev-parse", "--short", "HEAD").strip() or "?"
     dirty = git("status", "--porcelain", "--", "engine", "schemas").strip()
     return head + (" + uncommitted engine changes (working tree)" if dirty else "")
@@ -348,7 +425,8 @@ def write_results(figs: list[JobFigures], args: argparse.Namespace, total_s: flo
     """Write ``bench/RESULTS.md``."""
     now = dt.datetime.now().astimezone().strftime("%Y-%m-%d %H:%M %Z")
     cmd = "python3 bench/run.py " + " ".join(sys.argv[1:])
-    text = f"""# Placement benchmark: latest figures
+    text = (
+        f"""# Placement benchmark: latest figures
 
 - Date: {now}
 - Commit: {commit()}
@@ -405,14 +483,18 @@ penalty at its best point):
 
 | job | samples | branch | beta | engine runs s | engine s per seed | engine evals | DE t-match per seed s | DE evals | DE branch | DE f_m | DE penalty | RS evals |
 |---|---|---|---|---|---|---|---|---|---|---|---|---|
-""" + "\n".join(
-        f"| {f.name} | {f.samples} | {f.branch} | {f.beta:.3g} | "
-        f"{', '.join(f'{t:.3f}' for t in f.engine_times)} | "
-        f"{', '.join(f'{t:.3f}' for t in f.seed_times)} | {f.engine_evaluations} | "
-        f"{', '.join(fmt(t, '.2f', '>budget') for t in f.de_seed_times)} | "
-        f"{f.de_evaluations} | {f.de_branch} | "
-        f"{fmt(f.de_f_m)} | {fmt(f.de_penalty, '.3g')} | {f.rs_evaluations} |" for f in figs
-    ) + "\n"
+"""
+        + "\n".join(
+            f"| {f.name} | {f.samples} | {f.branch} | {f.beta:.3g} | "
+            f"{', '.join(f'{t:.3f}' for t in f.engine_times)} | "
+            f"{', '.join(f'{t:.3f}' for t in f.seed_times)} | {f.engine_evaluations} | "
+            f"{', '.join(fmt(t, '.2f', '>budget') for t in f.de_seed_times)} | "
+            f"{f.de_evaluations} | {f.de_branch} | "
+            f"{fmt(f.de_f_m)} | {fmt(f.de_penalty, '.3g')} | {f.rs_evaluations} |"
+            for f in figs
+        )
+        + "\n"
+    )
     write_section("engine", text)
 
 
@@ -421,15 +503,28 @@ def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--repeats", type=int, default=5, help="engine solves per job (median)")
     ap.add_argument("--jobs", nargs="+", default=None, help="job names (bench/jobs/*.json stems)")
-    ap.add_argument("--quick", action="store_true",
-                    help="1 repeat, baselines capped at 10 s (for development)")
-    ap.add_argument("--de-factor", type=float, default=30.0,
-                    help="DE / random-search budget as a multiple of the engine's time")
+    ap.add_argument(
+        "--quick", action="store_true", help="1 repeat, baselines capped at 10 s (for development)"
+    )
+    ap.add_argument(
+        "--de-factor",
+        type=float,
+        default=30.0,
+        help="DE / random-search budget as a multiple of the engine's time",
+    )
     ap.add_argument("--de-cap", type=float, default=60.0, help="cap on that budget, seconds")
-    ap.add_argument("--seeds", type=int, default=5,
-                    help="engine seeds whose worst gap to the best-known is reported")
-    ap.add_argument("--de-seeds", type=int, default=3,
-                    help="DE runs (seeds 0 ..) whose median time to the target is reported")
+    ap.add_argument(
+        "--seeds",
+        type=int,
+        default=5,
+        help="engine seeds whose worst gap to the best-known is reported",
+    )
+    ap.add_argument(
+        "--de-seeds",
+        type=int,
+        default=3,
+        help="DE runs (seeds 0 ..) whose median time to the target is reported",
+    )
     ap.add_argument("--no-write", action="store_true", help="do not write bench/RESULTS.md")
     args = ap.parse_args(argv)
     if args.quick:
@@ -445,10 +540,15 @@ def main(argv: list[str] | None = None) -> None:
     with threadpool_limits(limits=1, user_api="blas"):
         for name in names:
             print(f"{name}:", flush=True)
-            figs.append(bench_job(name, args.repeats, args.de_factor, args.de_cap, best,
-                                  args.seeds, args.de_seeds))
-            print("  " + " | ".join(f"{h}: {c}" for h, c in zip(HEADER[5:], row(figs[-1])[5:])),
-                  flush=True)
+            figs.append(
+                bench_job(
+                    name, args.repeats, args.de_factor, args.de_cap, best, args.seeds, args.de_seeds
+                )
+            )
+            print(
+                "  " + " | ".join(f"{h}: {c}" for h, c in zip(HEADER[5:], row(figs[-1])[5:])),
+                flush=True,
+            )
     total = time.perf_counter() - t0
     print()
     print(markdown_table([row(f) for f in figs]))

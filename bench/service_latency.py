@@ -33,7 +33,6 @@ import datetime as dt
 import gc
 import os
 import socket
-import statistics
 import subprocess
 import sys
 import tempfile
@@ -45,7 +44,7 @@ import httpx
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from bench.common import JOBS_DIR, ROOT, job_names, write_section  # noqa: E402
+from bench.common import JOBS_DIR, ROOT, job_names, write_section
 
 TERMINAL = {"succeeded", "failed", "cancelled"}
 
@@ -62,7 +61,7 @@ class Latency:
         s = sorted(self.samples)
         if not s:
             return float("nan")
-        return s[min(len(s) - 1, int(round(p / 100.0 * (len(s) - 1))))]
+        return s[min(len(s) - 1, round(p / 100.0 * (len(s) - 1)))]
 
     @property
     def rate(self) -> float:
@@ -79,9 +78,20 @@ def start_server(data_dir: Path, port: int, workers: int) -> subprocess.Popen[by
     env = dict(os.environ, CELLPLACE_DATA_DIR=str(data_dir))
     env.pop("CELLPLACE_API_KEYS", None)
     proc = subprocess.Popen(
-        [sys.executable, "-m", "service.cli", "serve", "--port", str(port),
-         "--workers", str(workers)],
-        cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+        [
+            sys.executable,
+            "-m",
+            "service.cli",
+            "serve",
+            "--port",
+            str(port),
+            "--workers",
+            str(workers),
+        ],
+        cwd=ROOT,
+        env=env,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
     )
     url = f"http://127.0.0.1:{port}"
     deadline = time.monotonic() + 60
@@ -103,9 +113,14 @@ def submit_suite(client: httpx.Client, rounds: int) -> list[str]:
     for r in range(rounds):
         for name in job_names():
             body = (JOBS_DIR / f"{name}.json").read_bytes()
-            resp = client.post("/v1/jobs", content=body,
-                               headers={"Content-Type": "application/json",
-                                        "Idempotency-Key": f"bench-{name}-{r}-{time.time_ns()}"})
+            resp = client.post(
+                "/v1/jobs",
+                content=body,
+                headers={
+                    "Content-Type": "application/json",
+                    "Idempotency-Key": f"bench-{name}-{r}-{time.time_ns()}",
+                },
+            )
             resp.raise_for_status()
             ids.append(resp.json()["id"])
     return ids
@@ -125,8 +140,9 @@ def wait_all(client: httpx.Client, ids: list[str], timeout: float = 1800.0) -> d
     raise RuntimeError("jobs did not finish in time")
 
 
-async def poll(url: str, ids: list[str], pollers: int, think: float,
-               until: "asyncio.Future[float] | float") -> Latency:
+async def poll(
+    url: str, ids: list[str], pollers: int, think: float, until: asyncio.Future[float] | float
+) -> Latency:
     """``pollers`` tasks polling until ``until`` (a future that completes, or seconds)."""
     samples: list[float] = []
     errors = 0
@@ -169,8 +185,9 @@ async def poll(url: str, ids: list[str], pollers: int, think: float,
         return Latency(samples, errors, time.perf_counter() - t0)
 
 
-async def busy_phase(url: str, client: httpx.Client, rounds: int, pollers: int,
-                     think: float) -> tuple[Latency, float, int]:
+async def busy_phase(
+    url: str, client: httpx.Client, rounds: int, pollers: int, think: float
+) -> tuple[Latency, float, int]:
     loop = asyncio.get_running_loop()
     t0 = time.perf_counter()
     ids = submit_suite(client, rounds)
@@ -190,11 +207,19 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--pollers", type=int, default=50)
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--rounds", type=int, default=2, help="bench-suite submissions per phase")
-    ap.add_argument("--think", type=float, default=0.5,
-                    help="seconds a poller waits between requests (a dashboard polling twice a second)")
+    ap.add_argument(
+        "--think",
+        type=float,
+        default=0.5,
+        help="seconds a poller waits between requests (a dashboard polling twice a second)",
+    )
     ap.add_argument("--idle-seconds", type=float, default=10.0)
-    ap.add_argument("--warmup-seconds", type=float, default=3.0,
-                    help="polling before the idle phase, not counted (pools fill up)")
+    ap.add_argument(
+        "--warmup-seconds",
+        type=float,
+        default=3.0,
+        help="polling before the idle phase, not counted (pools fill up)",
+    )
     ap.add_argument("--no-write", action="store_true")
     args = ap.parse_args(argv)
     # The client is the instrument: bench.common imports the engine (~100 000 objects), and a
@@ -215,19 +240,29 @@ def main(argv: list[str] | None = None) -> None:
                 wall = time.perf_counter() - t0
                 ok = sum(s == "succeeded" for s in st.values())
                 jpm = 60.0 * len(ids) / wall
-                print(f"throughput: {len(ids)} jobs ({ok} succeeded) in {wall:.1f} s = "
-                      f"{jpm:.1f} jobs/min", flush=True)
+                print(
+                    f"throughput: {len(ids)} jobs ({ok} succeeded) in {wall:.1f} s = "
+                    f"{jpm:.1f} jobs/min",
+                    flush=True,
+                )
                 # A running service has its thread pool and store connections open already.
                 asyncio.run(poll(url, ids, args.pollers, args.think, args.warmup_seconds))
                 idle = asyncio.run(poll(url, ids, args.pollers, args.think, args.idle_seconds))
-                print(f"idle: p50 {idle.pct(50) * 1e3:.1f} ms, p99 {idle.pct(99) * 1e3:.1f} ms, "
-                      f"{idle.rate:.0f} req/s", flush=True)
+                print(
+                    f"idle: p50 {idle.pct(50) * 1e3:.1f} ms, p99 {idle.pct(99) * 1e3:.1f} ms, "
+                    f"{idle.rate:.0f} req/s",
+                    flush=True,
+                )
                 busy, busy_wall, n_busy = asyncio.run(
-                    busy_phase(url, client, args.rounds, args.pollers, args.think))
+                    busy_phase(url, client, args.rounds, args.pollers, args.think)
+                )
                 busy_jpm = 60.0 * n_busy / busy_wall
-                print(f"busy: p50 {busy.pct(50) * 1e3:.1f} ms, p99 {busy.pct(99) * 1e3:.1f} ms, "
-                      f"max {max(busy.samples) * 1e3:.1f} ms, {busy.rate:.0f} req/s, "
-                      f"{busy.errors} errors; {busy_jpm:.1f} jobs/min while polled", flush=True)
+                print(
+                    f"busy: p50 {busy.pct(50) * 1e3:.1f} ms, p99 {busy.pct(99) * 1e3:.1f} ms, "
+                    f"max {max(busy.samples) * 1e3:.1f} ms, {busy.rate:.0f} req/s, "
+                    f"{busy.errors} errors; {busy_jpm:.1f} jobs/min while polled",
+                    flush=True,
+                )
         finally:
             server.terminate()
             try:
@@ -238,8 +273,9 @@ def main(argv: list[str] | None = None) -> None:
     if args.no_write:
         return
     now = dt.datetime.now().astimezone().strftime("%Y-%m-%d %H:%M %Z")
-    head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT,
-                          capture_output=True, text=True).stdout.strip()
+    head = subprocess.run(
+        ["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True
+    ).stdout.strip()
     cmd = "python3 bench/service_latency.py " + " ".join(sys.argv[1:] if argv is None else argv)
 
     def ms(x: float) -> str:

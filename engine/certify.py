@@ -85,8 +85,13 @@ def _worst_per_run(
     for a, b in _runs(bad):
         i = a + int(np.argmax(amount[a:b]))
         out.append(
-            Violation(constraint, int(samples.segment[i]), float(samples.r[i]), float(amount[i]),
-                      describe(i, b - a))  # type: ignore[operator]
+            Violation(
+                constraint,
+                int(samples.segment[i]),
+                float(samples.r[i]),
+                float(amount[i]),
+                describe(i, b - a),
+            )
         )
     return out
 
@@ -106,9 +111,14 @@ def certify(problem: Problem, X: Array, branch: int) -> Certificate:
     violations: list[Violation] = []
 
     violations += _worst_per_run(
-        ~reachable, residual, samples, "reach",
-        lambda i, n: f"pose out of reach on this branch by {residual[i] * 1e3:.1f} mm at {where(i)} "
-                     f"({n} samples)",
+        ~reachable,
+        residual,
+        samples,
+        "reach",
+        lambda i, n: (
+            f"pose out of reach on this branch by {residual[i] * 1e3:.1f} mm at {where(i)} "
+            f"({n} samples)"
+        ),
     )
 
     margins = limit_margin(q, robot.lower, robot.upper)
@@ -116,9 +126,14 @@ def certify(problem: Problem, X: Array, branch: int) -> Certificate:
     worst_joint = np.argmin(margins, axis=-1)
     worst_margin = np.min(margins, axis=-1)
     violations += _worst_per_run(
-        worst_margin < 0, -worst_margin, samples, "joint_limit",
-        lambda i, n: f"joint {int(worst_joint[i]) + 1} beyond its limit by "
-                     f"{np.rad2deg(-worst_margin[i]):.2f} deg at {where(i)} ({n} samples)",
+        worst_margin < 0,
+        -worst_margin,
+        samples,
+        "joint_limit",
+        lambda i, n: (
+            f"joint {int(worst_joint[i]) + 1} beyond its limit by "
+            f"{np.rad2deg(-worst_margin[i]):.2f} deg at {where(i)} ({n} samples)"
+        ),
     )
 
     clearance = None
@@ -134,9 +149,14 @@ def certify(problem: Problem, X: Array, branch: int) -> Certificate:
         min_clearance = float(clearance[i_min])
         min_where = f"{names[i_min]} at {where(i_min)}"
         violations += _worst_per_run(
-            clearance < sd, sd - clearance, samples, "collision",
-            lambda i, n: f"{names[i]}: clearance {clearance[i] * 1e3:.1f} mm < safe distance "
-                         f"{sd * 1e3:.1f} mm at {where(i)} ({n} samples)",
+            clearance < sd,
+            sd - clearance,
+            samples,
+            "collision",
+            lambda i, n: (
+                f"{names[i]}: clearance {clearance[i] * 1e3:.1f} mm < safe distance "
+                f"{sd * 1e3:.1f} mm at {where(i)} ({n} samples)"
+            ),
         )
 
     valid_pair = reachable[1:] & reachable[:-1]
@@ -145,22 +165,41 @@ def certify(problem: Problem, X: Array, branch: int) -> Certificate:
     jump_limit = max(10.0 * settings.certify_step_rad, np.deg2rad(10.0))
     sign_flip = valid_pair & (np.sign(det_j[1:]) != np.sign(det_j[:-1]))
     jumps = valid_pair & (max_step > jump_limit)
-    pair_samples = PathSamples(samples.segment[1:], samples.r[1:], samples.poses[1:], samples.weights[1:])
-    violations += _worst_per_run(
-        sign_flip, np.abs(det_j[1:] - det_j[:-1]), pair_samples, "singularity",
-        lambda i, n: f"det J changes sign (the path crosses a singularity) at "
-                     f"segment {int(pair_samples.segment[i]) + first} r = {pair_samples.r[i]:.3f}",
+    pair_samples = PathSamples(
+        samples.segment[1:], samples.r[1:], samples.poses[1:], samples.weights[1:]
     )
     violations += _worst_per_run(
-        jumps & ~sign_flip, max_step, pair_samples, "branch_change",
-        lambda i, n: f"joint jump of {np.rad2deg(max_step[i]):.1f} deg between neighbouring samples "
-                     f"at segment {int(pair_samples.segment[i]) + first} r = {pair_samples.r[i]:.3f}",
+        sign_flip,
+        np.abs(det_j[1:] - det_j[:-1]),
+        pair_samples,
+        "singularity",
+        lambda i, n: (
+            f"det J changes sign (the path crosses a singularity) at "
+            f"segment {int(pair_samples.segment[i]) + first} r = {pair_samples.r[i]:.3f}"
+        ),
+    )
+    violations += _worst_per_run(
+        jumps & ~sign_flip,
+        max_step,
+        pair_samples,
+        "branch_change",
+        lambda i, n: (
+            f"joint jump of {np.rad2deg(max_step[i]):.1f} deg between neighbouring samples "
+            f"at segment {int(pair_samples.segment[i]) + first} r = {pair_samples.r[i]:.3f}"
+        ),
     )
 
     bound_viol = problem.variables.violation(X)
     for j in np.flatnonzero(bound_viol > 1e-9):
-        violations.append(Violation("user_bound", None, None, float(bound_viol[j]),
-                                    f"placement.{VARIABLES[j]} outside its bounds by {bound_viol[j]:.3g}"))
+        violations.append(
+            Violation(
+                "user_bound",
+                None,
+                None,
+                float(bound_viol[j]),
+                f"placement.{VARIABLES[j]} outside its bounds by {bound_viol[j]:.3g}",
+            )
+        )
 
     violations.sort(key=lambda v: -v.amount)
     finite_margin = worst_margin[np.isfinite(worst_margin)]

@@ -28,8 +28,8 @@ def kernel(fn: F | None = None, **options: Any) -> Any:
 
     def wrap(f: F) -> F:
         try:
-            return njit(cache=True, **options)(f)  # type: ignore[no-any-return]
+            return njit(cache=True, **options)(f)
         except RuntimeError:  # "cannot cache function ...: no locator available"
-            return njit(cache=False, **options)(f)  # type: ignore[no-any-return]
+            return njit(cache=False, **options)(f)
 
     return wrap(fn) if fn is not None else wrap

@@ -69,14 +69,16 @@ def fit_turns(q: Array, lower: Array, upper: Array) -> Array:
     flat = np.ascontiguousarray(q.reshape((-1,) + q.shape[-2:]))
     out = np.empty_like(flat)
     # Copies of the small arrays: writeable and contiguous, one compiled signature.
-    _fit_turns(flat, np.array(lower, dtype=float), np.array(upper, dtype=float),
-               _TURNS.astype(float), out)
+    _fit_turns(
+        flat, np.array(lower, dtype=float), np.array(upper, dtype=float), _TURNS.astype(float), out
+    )
     return out.reshape(q.shape)
 
 
 @kernel
-def _fit_turns(q: Array, lower: Array, upper: Array, turns: Array,
-               out: Array) -> None:  # pragma: no cover - compiled; tested through fit_turns
+def _fit_turns(
+    q: Array, lower: Array, upper: Array, turns: Array, out: Array
+) -> None:  # pragma: no cover - compiled; tested through fit_turns
     """:func:`fit_turns` of ``q (M, S, n)`` into ``out``: :func:`unwrap`, then the turn
     ``turns[k]`` with the smallest key (squared violation, then 1e-6 x the centring)."""
     M, S, n = q.shape

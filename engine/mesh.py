@@ -1,7 +1,7 @@
 """Triangle meshes of parts: our own STL and OBJ parsers, units, validation, box meshes.
 
 Uploaded files are untrusted, so they are parsed here with numpy and plain Python rather than
-handed to Assimp (coal's loader), whose parsers have a fuzzing history (DESIGN.md). The parsers
+handed to Assimp (coal's loader), whose parsers have a fuzzing history (docs/architecture.md). The parsers
 return coordinates in the file's own units; :func:`load_mesh` converts to metres, once, and
 validates. Duplicate vertices are merged so that closedness (every edge shared by exactly two
 triangles) can be checked: parts are solids, and collision checking needs to know whether an

@@ -9,7 +9,7 @@ For placements Omega (a batch ``X (B, 6)``) and one IK branch:
     f_reach= sum_k  int_0^1 residual^2 dr   over samples out of reach
     F      = f_m + beta * (f_j + f_ca + f_u + f_reach)                  (eq. 23-24)
 
-Choices where the paper is loose (written down, as DESIGN.md asks):
+Choices where the paper is loose (written down here, as docs/architecture.md says):
 
 * Redundant arms use sqrt(det(J J^T)) in place of |det J| (Yoshikawa's measure).
 * ``1 / |det J|`` is capped at ``1 / det_floor`` with ``det_floor = 1e-3 * det_ref`` (the robot's
@@ -98,8 +98,12 @@ class Evaluation:
     def take(self, rows: np.ndarray | list[int]) -> Evaluation:
         """The evaluation of placements ``rows`` of the batch (in that order)."""
         idx = np.asarray(rows, dtype=np.int64)
-        return Evaluation(*(None if v is None else v[idx]
-                            for v in (getattr(self, name) for name in _EVALUATION_FIELDS)))
+        return Evaluation(
+            *(
+                None if v is None else v[idx]
+                for v in (getattr(self, name) for name in _EVALUATION_FIELDS)
+            )
+        )
 
 
 _EVALUATION_FIELDS: tuple[str, ...] = tuple(f.name for f in fields(Evaluation))
@@ -186,27 +190,54 @@ def _distances(problem: Problem, frames: Array, part_poses: Array, cutoff: float
     return d.reshape(B, S, -1)
 
 
-def _path_terms(q: Array, reachable: Array, residual: Array, det_j: Array, weights: Array,
-                lower: Array, upper: Array, margin: float,
-                floor: float) -> tuple[Array, Array, Array, Array]:
+def _path_terms(
+    q: Array,
+    reachable: Array,
+    residual: Array,
+    det_j: Array,
+    weights: Array,
+    lower: Array,
+    upper: Array,
+    margin: float,
+    floor: float,
+) -> tuple[Array, Array, Array, Array]:
     """f_m (eq. 10), f_reach and f_j (eq. 16) of ``(B, S)`` samples, and the worst joint-limit
     violation per sample against the true limits (see :func:`evaluate`)."""
     B, S = q.shape[:2]
     out = np.empty((3, B))
     true_viol = np.empty((B, S))
-    _path_terms_kernel(np.ascontiguousarray(q), np.ascontiguousarray(reachable),
-                       np.ascontiguousarray(residual), det_j.reshape(B, S),
-                       np.array(weights, dtype=float), np.array(lower, dtype=float),
-                       np.array(upper, dtype=float), float(margin), float(floor),
-                       REACH_SCALE_M, out, true_viol)
+    _path_terms_kernel(
+        np.ascontiguousarray(q),
+        np.ascontiguousarray(reachable),
+        np.ascontiguousarray(residual),
+        det_j.reshape(B, S),
+        np.array(weights, dtype=float),
+        np.array(lower, dtype=float),
+        np.array(upper, dtype=float),
+        float(margin),
+        float(floor),
+        REACH_SCALE_M,
+        out,
+        true_viol,
+    )
     return out[0], out[1], out[2], true_viol
 
 
 @kernel
-def _path_terms_kernel(q: Array, reachable: Array, residual: Array, det_j: Array,
-                       weights: Array, lower: Array, upper: Array, margin: float, floor: float,
-                       reach_scale: float, out: Array,
-                       true_viol: Array) -> None:  # pragma: no cover - compiled
+def _path_terms_kernel(
+    q: Array,
+    reachable: Array,
+    residual: Array,
+    det_j: Array,
+    weights: Array,
+    lower: Array,
+    upper: Array,
+    margin: float,
+    floor: float,
+    reach_scale: float,
+    out: Array,
+    true_viol: Array,
+) -> None:  # pragma: no cover - compiled
     """Per placement b: f_m = sum_s w_s / max(|det J|, floor) (out of reach: (1 + residual /
     reach_scale) / floor), f_reach = sum_s w_s residual^2, f_j = sum_s w_s sum_l (violation of
     the limits shrunk by margin)^2 where reachable; true_viol = the worst violation of the
@@ -279,8 +310,16 @@ def evaluate(
     frames = robot.chain.frames(q) if needs_frames else None
     det_j = signed_manipulability(problem, q, frames)
     f_m, f_reach, f_j, true_viol = _path_terms(
-        q, reachable, residual, np.ascontiguousarray(det_j, dtype=float), s.weights,
-        robot.lower, robot.upper, settings.joint_margin, 1e-3 * problem.det_ref)
+        q,
+        reachable,
+        residual,
+        np.ascontiguousarray(det_j, dtype=float),
+        s.weights,
+        robot.lower,
+        robot.upper,
+        settings.joint_margin,
+        1e-3 * problem.det_ref,
+    )
 
     clearance = None
     f_ca = np.zeros(B)
@@ -299,8 +338,9 @@ def evaluate(
             near[base] = False
             rows, cols = np.nonzero(near)
             if rows.size:
-                frames_near = (robot.chain.frames(q[rows, cols]) if frames is None
-                               else frames[rows, cols])
+                frames_near = (
+                    robot.chain.frames(q[rows, cols]) if frames is None else frames[rows, cols]
+                )
                 d[rows, cols] = _distances(
                     problem, frames_near[:, None], part_poses[rows, cols][:, None], cutoff
                 )[:, 0]

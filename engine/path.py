@@ -11,17 +11,22 @@ when the rotation is not zero.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 
 from engine.transforms import (
     Array,
+    Index,
     axis_angle_to_matrix,
     homogeneous,
     inverse,
     matrix_to_axis_angle,
 )
+
+#: r (or the weight) of node i of segment k, for arrays of k and i.
+NodeRule = Callable[[Index, Index], Array]
 
 
 @dataclass(frozen=True)
@@ -88,7 +93,7 @@ class PathSamples:
             segments carries both segments' end weights.
     """
 
-    segment: Array
+    segment: Index
     r: Array
     poses: Array
     weights: Array
@@ -106,14 +111,18 @@ def _drives(frames: Array) -> tuple[Array, Array, Array]:
     return D1[:, :3, 3].copy(), axis, angle
 
 
-def _poses(frames: Array, drives: tuple[Array, Array, Array], segment: Array, r: Array) -> Array:
+def _poses(frames: Array, drives: tuple[Array, Array, Array], segment: Index, r: Array) -> Array:
     """[point(k)][D(r)] for arrays of segment indices and r values; ``(S, 4, 4)`` (eq. 3)."""
     dp, axis, angle = drives
-    D = homogeneous(axis_angle_to_matrix(axis[segment], r * angle[segment]), r[:, None] * dp[segment])
+    D = homogeneous(
+        axis_angle_to_matrix(axis[segment], r * angle[segment]), r[:, None] * dp[segment]
+    )
     return np.asarray(frames, dtype=float)[segment] @ D
 
 
-def _shared_end_samples(steps: Array, nodes: Array, weights: Array) -> tuple[Array, Array, Array]:
+def _shared_end_samples(
+    steps: Index, nodes: NodeRule, weights: NodeRule
+) -> tuple[Index, Array, Array]:
     """Segment index, r and weight of every sample when segment k carries ``nodes[k]`` (its
     ``steps[k] + 1`` nodes on [0, 1], both ends included) with ``weights[k]``, and r = 0 of
     segment k > 0 is r = 1 of segment k - 1: one sample carrying both weights."""
@@ -170,10 +179,10 @@ def fine_samples(frames: Array, step_m: float, step_rad: float) -> PathSamples:
     per = np.maximum(np.linalg.norm(dp, axis=-1) / step_m, angle / step_rad)
     steps = np.maximum(1, np.ceil(per - 1e-9)).astype(int)
 
-    def weight(k: Array, i: Array) -> Array:
+    def weight(k: Index, i: Index) -> Array:
         return np.where((i == 0) | (i == steps[k]), 0.5, 1.0) / steps[k]
 
-    def node(k: Array, i: Array) -> Array:  # np.linspace(0, 1, steps + 1)[i], bit for bit
+    def node(k: Index, i: Index) -> Array:  # np.linspace(0, 1, steps + 1)[i], bit for bit
         return np.where(i == steps[k], 1.0, i * (1.0 / steps[k]))
 
     segment, r, w = _shared_end_samples(steps, node, weight)

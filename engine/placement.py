@@ -13,7 +13,7 @@ from functools import cached_property
 
 import numpy as np
 
-from engine.transforms import Array
+from engine.transforms import Array, Index, Mask
 
 VARIABLES: tuple[str, ...] = ("x", "y", "z", "roll", "pitch", "yaw")
 
@@ -28,7 +28,7 @@ class PlacementVariables:
         lower, upper: ``(6,)`` inequality bounds (m, rad); -inf / inf where unbounded.
     """
 
-    fixed: Array
+    fixed: Mask
     values: Array
     lower: Array
     upper: Array
@@ -38,7 +38,7 @@ class PlacementVariables:
         return cls(np.zeros(6, bool), np.zeros(6), np.full(6, -np.inf), np.full(6, np.inf))
 
     @cached_property
-    def free(self) -> Array:
+    def free(self) -> Index:
         """Indices of the searched variables."""
         return np.flatnonzero(~self.fixed)
 

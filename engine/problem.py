@@ -116,10 +116,12 @@ class Problem:
         SUMT always use the full path.
         """
         K = len(self.frames)
-        if K - 1 <= max_segments:
+        if max_segments >= K - 1:
             return self
         keep = np.unique(np.round(np.linspace(0, K - 1, max_segments + 1)).astype(int))
-        return replace(self, samples=quadrature_samples(self.frames[keep], _per_segment(self.samples)))
+        return replace(
+            self, samples=quadrature_samples(self.frames[keep], _per_segment(self.samples))
+        )
 
     def subpath(self, first: int, last: int) -> Problem:
         """The same problem on frames ``first..last`` (inclusive, indices into ``self.frames``)."""
@@ -163,7 +165,10 @@ def _resolve_robot(job: Job) -> RobotModel:
     if ref.id is not None:
         return load_robot(ref.id)
     return load_urdf_robot(
-        ref.urdf or "", base_link=ref.base_link, tip_link=ref.tip_link, robot_id=ref.name or "custom"
+        ref.urdf or "",
+        base_link=ref.base_link,
+        tip_link=ref.tip_link,
+        robot_id=ref.name or "custom",
     )
 
 
@@ -255,7 +260,9 @@ def build_problem(job: Job, mesh_resolver: MeshResolver | None = None) -> Proble
         c = getattr(job.placement, name)
         if c.fixed is not None:
             fixed[i], values[i] = True, c.fixed
-    variables = PlacementVariables(fixed, values, np.asarray(lower, float), np.asarray(upper, float))
+    variables = PlacementVariables(
+        fixed, values, np.asarray(lower, float), np.asarray(upper, float)
+    )
 
     opts = job.options
     n_branches = len(robot.ik.branches)
@@ -292,7 +299,9 @@ def build_problem(job: Job, mesh_resolver: MeshResolver | None = None) -> Proble
     if job.collision.enabled:
         links = [MovingShape.from_capsule(c) for c in robot.capsules]
         tool = _tool_shapes(job, robot.n_joints, tcp)
-        pairs = _self_pairs(robot, len(tool)) if job.collision.self_collision else np.zeros((0, 2), int)
+        pairs = (
+            _self_pairs(robot, len(tool)) if job.collision.self_collision else np.zeros((0, 2), int)
+        )
         env = [
             FixedBox(np.asarray(b.size, float), b.pose.matrix(), f"env:{b.name or i}")
             for i, b in enumerate(job.environment.boxes)

@@ -98,17 +98,25 @@ def _message(s: Solution) -> str:
     c = s.certificate
     if s.feasible:
         clear = "" if c.min_clearance is None else f", min clearance {c.min_clearance * 1e3:.1f} mm"
-        return (f"feasible on branch {s.best.branch}: certified on {c.samples_checked} samples"
-                f"{clear}, min joint margin {np.rad2deg(c.min_joint_margin):.1f} deg")
+        return (
+            f"feasible on branch {s.best.branch}: certified on {c.samples_checked} samples"
+            f"{clear}, min joint margin {np.rad2deg(c.min_joint_margin):.1f} deg"
+        )
     if s.status == "subdivided":
-        return (f"no single placement is feasible; the path is split into {len(s.subpaths)} "
-                f"pieces, each feasible")
+        return (
+            f"no single placement is feasible; the path is split into {len(s.subpaths)} "
+            f"pieces, each feasible"
+        )
     kinds = sorted({v.constraint for v in c.violations})
-    return (f"infeasible: the best placement (branch {s.best.branch}) breaks "
-            f"{', '.join(kinds) or 'constraints'}; see diagnosis")
+    return (
+        f"infeasible: the best placement (branch {s.best.branch}) breaks "
+        f"{', '.join(kinds) or 'constraints'}; see diagnosis"
+    )
 
 
-def build_result(solution: Solution, job_name: str | None, setup_s: float, total_s: float) -> out.Result:
+def build_result(
+    solution: Solution, job_name: str | None, setup_s: float, total_s: float
+) -> out.Result:
     """The wire result of a :class:`Solution`."""
     s = solution
     p = s.problem
@@ -120,22 +128,35 @@ def build_result(solution: Solution, job_name: str | None, setup_s: float, total
     branches = []
     for o in s.outcomes:
         c = s.certified.get(o.branch)
-        branches.append(out.BranchSummary(
-            index=o.branch,
-            name=robot.ik.branches[o.branch],
-            feasible=bool(c is not None and c.passed),
-            objective=_objective(o.evaluation, o.beta),
-            placement=out.Placement6(**dict(zip(("x", "y", "z", "roll", "pitch", "yaw"),
-                                                 map(float, o.X)))),
-            iterations=o.iterations,
-            message=o.message if c is None else (o.message + ("; certified" if c.passed else
-                                                  "; certificate failed")),
-        ))
+        branches.append(
+            out.BranchSummary(
+                index=o.branch,
+                name=robot.ik.branches[o.branch],
+                feasible=bool(c is not None and c.passed),
+                objective=_objective(o.evaluation, o.beta),
+                placement=out.Placement6(
+                    **dict(zip(("x", "y", "z", "roll", "pitch", "yaw"), map(float, o.X)))
+                ),
+                iterations=o.iterations,
+                message=o.message
+                if c is None
+                else (o.message + ("; certified" if c.passed else "; certificate failed")),
+            )
+        )
     history = [
-        out.IterationRecord(branch=h.branch, stage=h.stage, beta=h.beta, iteration=h.iteration,
-                            x=h.x, objective=h.objective, manipulability=h.manipulability,
-                            penalty=h.penalty)
-        for o in s.outcomes for h in o.history if math.isfinite(h.objective)
+        out.IterationRecord(
+            branch=h.branch,
+            stage=h.stage,
+            beta=h.beta,
+            iteration=h.iteration,
+            x=h.x,
+            objective=h.objective,
+            manipulability=h.manipulability,
+            penalty=h.penalty,
+        )
+        for o in s.outcomes
+        for h in o.history
+        if math.isfinite(h.objective)
     ]
     return out.Result(
         job_name=job_name,
@@ -157,8 +178,13 @@ def build_result(solution: Solution, job_name: str | None, setup_s: float, total
         timings=out.Timings(
             total_s=total_s,
             setup_s=setup_s,
-            optimise_s=s.timings.get("optimise_s", 0.0) + sum(sp.timings.get("optimise_s", 0.0) for sp in s.subpaths),
-            certify_s=s.timings.get("certify_s", 0.0) + sum(sp.timings.get("certify_s", 0.0) for sp in s.subpaths),
-            evaluations=int(s.timings.get("evaluations", 0) + sum(sp.timings.get("evaluations", 0) for sp in s.subpaths)),
+            optimise_s=s.timings.get("optimise_s", 0.0)
+            + sum(sp.timings.get("optimise_s", 0.0) for sp in s.subpaths),
+            certify_s=s.timings.get("certify_s", 0.0)
+            + sum(sp.timings.get("certify_s", 0.0) for sp in s.subpaths),
+            evaluations=int(
+                s.timings.get("evaluations", 0)
+                + sum(sp.timings.get("evaluations", 0) for sp in s.subpaths)
+            ),
         ),
     )

@@ -100,8 +100,20 @@ def screen_branches(
     if n == 0:
         ev0 = evaluate(problem, starts, np.asarray(branches))
         beta = np.asarray(beta_0(problem, np.maximum(ev0.f_m, 1e-12)))
-        return [_outcome(problem, b, starts[i], ev0.take([i]), beta[i], 0, 1, history[b],
-                         "every placement variable is fixed") for i, b in enumerate(branches)]
+        return [
+            _outcome(
+                problem,
+                b,
+                starts[i],
+                ev0.take([i]),
+                beta[i],
+                0,
+                1,
+                history[b],
+                "every placement variable is fixed",
+            )
+            for i, b in enumerate(branches)
+        ]
 
     def stencils(rows: list[_Branch], Z: Array, timed: bool = True) -> Evaluation:
         """The evaluation of the forward-difference stencils at ``Z (k, n)``, ``n + 1`` rows
@@ -125,8 +137,10 @@ def screen_branches(
         return values[:, 0], (values[:, 1:] - values[:, :1]) / h, ev.take(base)
 
     # The starts' stencils come first: their base rows give each branch's f_m0 and beta_0.
-    state = [_Branch(b, 1.0, 0.0, variables.reduce(starts[i]), np.inf, np.zeros(n))
-             for i, b in enumerate(branches)]
+    state = [
+        _Branch(b, 1.0, 0.0, variables.reduce(starts[i]), np.inf, np.zeros(n))
+        for i, b in enumerate(branches)
+    ]
     first = stencils(state, np.stack([s.z for s in state]), timed=False)
     f_m0 = np.maximum(first.f_m[:: n + 1], 1e-12)
     beta = np.asarray(beta_0(problem, f_m0))
@@ -155,8 +169,9 @@ def screen_branches(
                 if not pending:
                     break
                 rows = [running[i] for i in pending]
-                trial = np.stack([np.clip(running[i].z + alpha[i] * directions[i], lo, hi)
-                                  for i in pending])
+                trial = np.stack(
+                    [np.clip(running[i].z + alpha[i] * directions[i], lo, hi) for i in pending]
+                )
                 F_t, G_t, ev_t = phi(rows, stencils(rows, trial))
                 retry = []
                 for j, i in enumerate(pending):
@@ -166,9 +181,18 @@ def screen_branches(
                     if np.isfinite(F_t[j]) and F_t[j] <= s.F + ARMIJO_C1 * slope:
                         _accept(s, trial[j], float(F_t[j]), G_t[j], lo, hi)
                         s.ev = (ev_t, j)
-                        history[s.branch].append(IterationRecord(
-                            s.branch, 0, s.beta, s.iterations, variables.expand(s.z).tolist(),
-                            s.F * s.f_m0, float(ev_t.f_m[j]), float(ev_t.penalty[j])))
+                        history[s.branch].append(
+                            IterationRecord(
+                                s.branch,
+                                0,
+                                s.beta,
+                                s.iterations,
+                                variables.expand(s.z).tolist(),
+                                s.F * s.f_m0,
+                                float(ev_t.f_m[j]),
+                                float(ev_t.penalty[j]),
+                            )
+                        )
                         continue
                     # Minimiser of the quadratic through F(0), F'(0) and F(alpha) (eq. 3.57),
                     # kept within [0.1, 0.5] alpha.
@@ -186,18 +210,34 @@ def screen_branches(
             _drop_hopeless(state, keep)
             if progress is not None:
                 best = min(s.F * s.f_m0 for s in state)
-                progress(f"{label}screening {len(state)} branches", (it + 1) / iterations,
-                         it + 1, best)
+                progress(
+                    f"{label}screening {len(state)} branches", (it + 1) / iterations, it + 1, best
+                )
     except Deadline:
         timed_out = True
     out = []
     for s in state:
-        message = ("time limit reached" if timed_out else
-                   f"screened: {s.iterations} iterations" + (f" ({s.done})" if s.done else ""))
+        message = (
+            "time limit reached"
+            if timed_out
+            else f"screened: {s.iterations} iterations" + (f" ({s.done})" if s.done else "")
+        )
         assert s.ev is not None
         ev, row = s.ev
-        out.append(_outcome(problem, s.branch, variables.expand(s.z), ev.take([row]), s.beta,
-                            s.iterations, s.evaluations, history[s.branch], message, timed_out))
+        out.append(
+            _outcome(
+                problem,
+                s.branch,
+                variables.expand(s.z),
+                ev.take([row]),
+                s.beta,
+                s.iterations,
+                s.evaluations,
+                history[s.branch],
+                message,
+                timed_out,
+            )
+        )
     return out
 
 
@@ -246,20 +286,39 @@ def _accept(s: _Branch, z: Array, F: float, g: Array, lo: Array, hi: Array) -> N
         rho = 1.0 / sy
         # (I - rho s y^T) H (I - rho y s^T) + rho s s^T, multiplied out: one product H y.
         Hy = H @ dy
-        s.H = (H - rho * (np.outer(step, Hy) + np.outer(Hy, step))
-               + (rho * rho * float(dy @ Hy) + rho) * np.outer(step, step))
+        s.H = (
+            H
+            - rho * (np.outer(step, Hy) + np.outer(Hy, step))
+            + (rho * rho * float(dy @ Hy) + rho) * np.outer(step, step)
+        )
     if float(np.max(np.abs(_projected(g, z, lo, hi)))) < GTOL:
         s.done = "gradient below tolerance"
     elif decrease <= FTOL * max(abs(F), 1.0):
         s.done = "no further decrease"
 
 
-def _outcome(problem: Problem, branch: int, X: Array, ev: Evaluation, beta: float,
-             iterations: int, evaluations: int, history: list[IterationRecord], message: str,
-             timed_out: bool = False) -> BranchOutcome:
+def _outcome(
+    problem: Problem,
+    branch: int,
+    X: Array,
+    ev: Evaluation,
+    beta: float,
+    iterations: int,
+    evaluations: int,
+    history: list[IterationRecord],
+    message: str,
+    timed_out: bool = False,
+) -> BranchOutcome:
     return BranchOutcome(
-        branch=branch, X=np.asarray(X, dtype=float).copy(), evaluation=ev, beta=float(beta),
-        stages=1, iterations=iterations, evaluations=evaluations,
-        penalty_free=bool(ev.satisfied(problem.safe_distance)[0]), history=history,
-        message=message, timed_out=timed_out,
+        branch=branch,
+        X=np.asarray(X, dtype=float).copy(),
+        evaluation=ev,
+        beta=float(beta),
+        stages=1,
+        iterations=iterations,
+        evaluations=evaluations,
+        penalty_free=bool(ev.satisfied(problem.safe_distance)[0]),
+        history=history,
+        message=message,
+        timed_out=timed_out,
     )

@@ -124,7 +124,9 @@ def _refine_choice(
     viable = [o for o in ranked if _screen_rank(o) <= bar]
     chosen: list[BranchOutcome] = []
     for o in viable:
-        if len(chosen) < count and (twin is None or all(twin(c.branch) != o.branch for c in chosen)):
+        if len(chosen) < count and (
+            twin is None or all(twin(c.branch) != o.branch for c in chosen)
+        ):
             chosen.append(o)
     return chosen, [o for o in viable if o not in chosen]
 
@@ -157,14 +159,29 @@ def solve_single(
     if problem.initial is not None:
         starts = np.repeat(problem.initial[None], len(branches), axis=0)
     else:
-        starts = np.stack([X[0] for X in branch_initial_placements(
-            screening, branches, count=1, drop=(DROP_FACTOR, REFINE_BRANCHES))])
+        starts = np.stack(
+            [
+                X[0]
+                for X in branch_initial_placements(
+                    screening, branches, count=1, drop=(DROP_FACTOR, REFINE_BRANCHES)
+                )
+            ]
+        )
     report.phase(0.0, PhaseProgress.SCREEN_SHARE, objective=False)
     # Screening gets at most a quarter of the time left.
-    screened = screen_branches(screening, branches, starts,
-                               time.monotonic() + 0.25 * (deadline - time.monotonic()),
-                               SCREEN_ITERATIONS, REFINE_BRANCHES, report, label)
-    queue, reserve = _refine_choice(screened, REFINE_BRANCHES, getattr(robot.ik, "wrist_twin", None))
+    screened = screen_branches(
+        screening,
+        branches,
+        starts,
+        time.monotonic() + 0.25 * (deadline - time.monotonic()),
+        SCREEN_ITERATIONS,
+        REFINE_BRANCHES,
+        report,
+        label,
+    )
+    queue, reserve = _refine_choice(
+        screened, REFINE_BRANCHES, getattr(robot.ik, "wrist_twin", None)
+    )
     # Screening numbers are of the coarse path; report every branch on the whole path.
     whole = evaluate(problem, np.stack([o.X for o in screened]), np.asarray(branches))
     by_branch = {}
@@ -184,8 +201,16 @@ def solve_single(
         share = (deadline - time.monotonic()) / (REFINE_BRANCHES - i)
         name = f"{label}branch {o.branch} ({robot.ik.branches[o.branch]})"
         report.phase(PhaseProgress.SCREEN_SHARE + i * width, width)
-        refined = run_branch(problem, o.branch, o.X, time.monotonic() + share, report, name,
-                             incumbent=incumbent, start_evaluation=o.evaluation)
+        refined = run_branch(
+            problem,
+            o.branch,
+            o.X,
+            time.monotonic() + share,
+            report,
+            name,
+            incumbent=incumbent,
+            start_evaluation=o.evaluation,
+        )
         if refined.penalty_free:
             incumbent = min(incumbent, refined.objective)
             refined_any_feasible = True
@@ -250,7 +275,7 @@ def solve_problem(problem: Problem, progress: ProgressCallback | None = None) ->
             label = f"frames {sub.first_frame}-{sub.first_frame + last - first}: "
             # Each piece gets half of what is left of the bar: the number of pieces is not
             # known in advance, and the bar must not go back.
-            lo = 1.0 - (1.0 - WHOLE_PATH_SHARE) * 0.5**len(pieces)
+            lo = 1.0 - (1.0 - WHOLE_PATH_SHARE) * 0.5 ** len(pieces)
             result = solve_single(sub, deadline, progress, label, span=(lo, (1.0 + lo) / 2.0))
         if result is not None and result.feasible:
             pieces.append(result)

@@ -187,13 +187,17 @@ def branch_initial_placements(
         order, evs = _ranked(model, candidates, branches)
         candidates = [(X[o[:keep]], m[o[:keep]]) for (X, m), o in zip(candidates, order)]
         if model is bare:  # the problem's samples without collision: F less f_ca, a lower bound
-            bounds = [float(np.min(_start_F(problem, e.take(o[:keep])))) for e, o in zip(evs, order)]
+            bounds = [
+                float(np.min(_start_F(problem, e.take(o[:keep])))) for e, o in zip(evs, order)
+            ]
     todo = list(range(len(branches)))
     if drop is not None and bounds is not None and len(branches) > drop[1]:
         factor, keep = drop
         first = sorted(todo, key=lambda i: bounds[i])[:keep]
-        worst = max(float(_start_F(problem, e)[0]) for e in
-                    _last_round(problem, candidates, branches, first, count))
+        worst = max(
+            float(_start_F(problem, e)[0])
+            for e in _last_round(problem, candidates, branches, first, count)
+        )
         todo = [i for i in todo if i not in first and bounds[i] <= factor * worst]
         for i in set(range(len(branches))) - set(first) - set(todo):
             candidates[i] = (candidates[i][0][:count], candidates[i][1][:count])
@@ -206,8 +210,13 @@ def _start_F(problem: Problem, ev: Evaluation) -> Array:
     return ev.f_m + np.asarray(beta_0(problem, np.maximum(ev.f_m, 1e-12))) * ev.penalty
 
 
-def _last_round(problem: Problem, candidates: list[tuple[Array, Array]],
-                branches: tuple[int, ...], which: list[int], count: int) -> list[Evaluation]:
+def _last_round(
+    problem: Problem,
+    candidates: list[tuple[Array, Array]],
+    branches: tuple[int, ...],
+    which: list[int],
+    count: int,
+) -> list[Evaluation]:
     """Rank the candidates of branches ``which`` on ``problem`` and keep their ``count`` best,
     in place; the kept candidates' evaluations, per branch of ``which``."""
     if not which:
@@ -232,11 +241,19 @@ def _candidates(
     paper = np.array(paper_initial_joints(problem))
     lo = np.maximum(robot.lower, -np.pi)
     hi = np.minimum(robot.upper, np.pi)
-    q_all = np.concatenate([
-        np.concatenate([paper, np.random.default_rng(problem.settings.seed + 7919 * b)
-                        .uniform(lo, hi, size=(samples, robot.n_joints))])
-        for b in branches
-    ])
+    q_all = np.concatenate(
+        [
+            np.concatenate(
+                [
+                    paper,
+                    np.random.default_rng(problem.settings.seed + 7919 * b).uniform(
+                        lo, hi, size=(samples, robot.n_joints)
+                    ),
+                ]
+            )
+            for b in branches
+        ]
+    )
     per = len(paper) + samples
     T = robot.chain.forward(q_all)
     which = np.repeat(np.asarray(branches), per)
@@ -263,11 +280,12 @@ def _ranked(
     on ``problem``'s samples, best first (``measure``, |det J| at each candidate's pose, breaks
     ties), and their evaluation. Every branch's candidates go through one evaluation."""
     sizes = [len(X) for X, _ in candidates]
-    ev = evaluate(problem, np.concatenate([X for X, _ in candidates]),
-                  np.repeat(np.asarray(branches), sizes))
+    ev = evaluate(
+        problem, np.concatenate([X for X, _ in candidates]), np.repeat(np.asarray(branches), sizes)
+    )
     cuts = np.concatenate([[0], np.cumsum(sizes)])
     out, evs = [], []
-    for (X, measure), a, b in zip(candidates, cuts[:-1], cuts[1:]):
+    for (_X, measure), a, b in zip(candidates, cuts[:-1], cuts[1:]):
         e = ev.take(np.arange(a, b))
         f_m0 = max(float(np.median(e.f_m)), 1e-12)
         score = e.f_m + beta_0(problem, f_m0) * e.penalty - 1e-9 * measure  # stable tie-break
@@ -303,13 +321,17 @@ def run_branch(
     free = variables.free
     step = fd_step(problem)
     z = variables.reduce(start)
-    ev0 = start_evaluation if start_evaluation is not None else evaluate(problem, start[None], branch)
+    ev0 = (
+        start_evaluation if start_evaluation is not None else evaluate(problem, start[None], branch)
+    )
     f_m0 = max(float(ev0.f_m[0]), 1e-12)
     beta0 = float(beta_0(problem, f_m0))
     history: list[IterationRecord] = []
     counter = {"evaluations": int(start_evaluation is None), "iterations": 0}
     bounds = list(zip(variables.lower[free], variables.upper[free]))
-    bounds = [(None if not np.isfinite(a) else a, None if not np.isfinite(b) else b) for a, b in bounds]
+    bounds = [
+        (None if not np.isfinite(a) else a, None if not np.isfinite(b) else b) for a, b in bounds
+    ]
 
     def batch(zs: Array, beta: float) -> tuple[Array, Evaluation]:
         if time.monotonic() > deadline:
@@ -321,9 +343,18 @@ def run_branch(
 
     if len(free) == 0:
         ev = ev0
-        return BranchOutcome(branch, start.copy(), ev, beta0, 0, 0, 1,
-                             bool(ev.satisfied(problem.safe_distance)[0]),
-                             history, "every placement variable is fixed")
+        return BranchOutcome(
+            branch,
+            start.copy(),
+            ev,
+            beta0,
+            0,
+            0,
+            1,
+            bool(ev.satisfied(problem.safe_distance)[0]),
+            history,
+            "every placement variable is fixed",
+        )
 
     best_z = z.copy()
     ev = ev0  # the evaluation at best_z
@@ -348,16 +379,36 @@ def run_branch(
         def callback(xk: Array, stage: int = stage, beta: float = beta) -> None:
             counter["iterations"] += 1
             F, fm, pen = cache.get(xk.tobytes(), (float("nan"),) * 3)
-            history.append(IterationRecord(branch, stage, beta, counter["iterations"],
-                                           variables.expand(xk).tolist(), F, fm, pen))
+            history.append(
+                IterationRecord(
+                    branch,
+                    stage,
+                    beta,
+                    counter["iterations"],
+                    variables.expand(xk).tolist(),
+                    F,
+                    fm,
+                    pen,
+                )
+            )
             if progress is not None:
-                progress(label or f"branch {branch}", min(stage / MAX_STAGES, 1.0),
-                         counter["iterations"], F)
+                progress(
+                    label or f"branch {branch}",
+                    min(stage / MAX_STAGES, 1.0),
+                    counter["iterations"],
+                    F,
+                )
 
         try:
-            res = minimize(fun, z, jac=True, method="L-BFGS-B", bounds=bounds, callback=callback,
-                           options={"maxiter": INNER_ITERATIONS, "ftol": INNER_FTOL,
-                                    "gtol": 1e-5})
+            res = minimize(
+                fun,
+                z,
+                jac=True,
+                method="L-BFGS-B",
+                bounds=bounds,
+                callback=callback,
+                options={"maxiter": INNER_ITERATIONS, "ftol": INNER_FTOL, "gtol": 1e-5},
+            )
             z = np.asarray(res.x)
         except Deadline:
             timed_out = True
@@ -376,8 +427,10 @@ def run_branch(
             message = f"constraints met after stage {stage} (beta = {beta:.3g})"
             break
         if float(ev.total(beta)[0]) >= incumbent:
-            message = (f"pruned after stage {stage}: penalised objective "
-                       f"{float(ev.total(beta)[0]):.6g} >= best feasible {incumbent:.6g}")
+            message = (
+                f"pruned after stage {stage}: penalised objective "
+                f"{float(ev.total(beta)[0]):.6g} >= best feasible {incumbent:.6g}"
+            )
             break
     else:
         message = f"penalties still {float(ev.penalty[0]):.3g} after {MAX_STAGES} stages"

@@ -1,6 +1,6 @@
 """Building blocks shared by the job and the result: vectors, poses, placements.
 
-Wire conventions (DESIGN.md, "Contracts"):
+Wire conventions (docs/architecture.md, "Conventions on the wire"):
 
 * SI units: metres, radians, seconds.
 * A pose is ``{"position": [x, y, z], "quat_wxyz": [w, x, y, z]}``; the quaternion order is

@@ -4,7 +4,7 @@ A job names a robot, the tool on its flange, the part, the path of TCP frames on
 obstacles in the cell, constraints on the placement variables and solver options. All lengths
 are metres and all angles radians, except a mesh's own ``units`` (converted once, at load).
 
-Frames (ROS-Industrial REP-199, DESIGN.md): the placement and the environment are in the
+Frames (ROS-Industrial REP-199, docs/architecture.md): the placement and the environment are in the
 robot's base frame; the tool is in ``tool0``, the flange frame; path frames are in the part
 frame, the frame the placement puts in the cell.
 
@@ -333,7 +333,7 @@ def _rotation_distance(qa: list[float], qb: list[float]) -> float:
     a = np.asarray(qa) / np.linalg.norm(qa)
     b = np.asarray(qb) / np.linalg.norm(qb)
     # 4 asin(|a -+ b| / 2) is exact, and unlike acos(|a.b|) it keeps precision near zero.
-    chord = min(np.linalg.norm(a - b), np.linalg.norm(a + b))
+    chord = min(float(np.linalg.norm(a - b)), float(np.linalg.norm(a + b)))
     return 4.0 * math.asin(min(1.0, chord / 2.0))
 
 

@@ -1,6 +1,6 @@
 """The result of a job: the placement found, why it is (in)feasible, and how the solver got there.
 
-An infeasible placement is not an error (DESIGN.md): the result then has ``feasible: false``,
+An infeasible placement is not an error (docs/architecture.md): the result then has ``feasible: false``,
 the best placement tried and a ``diagnosis`` saying which samples break which constraint by how
 much. Every number is SI (metres, radians, seconds) and finite: the engine caps what would be
 infinite (1 / |det J| at a singularity) before it fills a result.

@@ -19,6 +19,7 @@ key, the job failed in the solver or was cancelled).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import sys
@@ -490,8 +491,9 @@ def _demo(args: argparse.Namespace) -> int:
 
     job = Path(args.job) if args.job else DEMO_JOB
     if not job.is_file():
-        print(f"error: cannot read job file {job}; name one: cellplace demo JOB.json",
-              file=sys.stderr)
+        print(
+            f"error: cannot read job file {job}; name one: cellplace demo JOB.json", file=sys.stderr
+        )
         return EXIT_INVALID
     # The port is chosen here so the URL is known before the service prints it.
     sock = _bind("127.0.0.1", 0)
@@ -510,8 +512,10 @@ def _demo(args: argparse.Namespace) -> int:
         deadline = time.monotonic() + 120.0
         while True:
             if server.poll() is not None:
-                print(f"error: the service exited with {server.returncode} before it was ready",
-                      file=sys.stderr)
+                print(
+                    f"error: the service exited with {server.returncode} before it was ready",
+                    file=sys.stderr,
+                )
                 return EXIT_FAILURE
             try:
                 if httpx.get(url + "/readyz", timeout=2.0).status_code == 200:
@@ -522,18 +526,30 @@ def _demo(args: argparse.Namespace) -> int:
                 print("error: the service was not ready within 120 s", file=sys.stderr)
                 return EXIT_FAILURE
             time.sleep(0.2)
-        print(f"cellplace demo: service ready at {url} (API docs: {url}/docs); submitting {job}",
-              file=sys.stderr, flush=True)
-        submit = argparse.Namespace(job=str(job), url=url, api_key=None, wait=True, out=args.out,
-                                    quiet=args.quiet, timeout=None, idempotency_key=None)
+        print(
+            f"cellplace demo: service ready at {url} (API docs: {url}/docs); submitting {job}",
+            file=sys.stderr,
+            flush=True,
+        )
+        submit = argparse.Namespace(
+            job=str(job),
+            url=url,
+            api_key=None,
+            wait=True,
+            out=args.out,
+            quiet=args.quiet,
+            timeout=None,
+            idempotency_key=None,
+        )
         code = _submit(submit)
         if args.keep_serving and code in (EXIT_FEASIBLE, EXIT_INFEASIBLE):
-            print(f"cellplace demo: the service keeps running at {url}; Ctrl-C stops it",
-                  file=sys.stderr, flush=True)
-            try:
+            print(
+                f"cellplace demo: the service keeps running at {url}; Ctrl-C stops it",
+                file=sys.stderr,
+                flush=True,
+            )
+            with contextlib.suppress(KeyboardInterrupt):
                 server.wait()
-            except KeyboardInterrupt:
-                pass
         return code
     finally:
         if server.poll() is None:
@@ -618,16 +634,29 @@ def build_parser() -> argparse.ArgumentParser:
         "paper's box seam) over HTTP, follow its progress, write DIR/result.json and stop the "
         "service. Same exit codes as `cellplace submit --wait`.",
     )
-    dm.add_argument("job", nargs="?", default=None,
-                    help=f"job JSON file (default: {DEMO_JOB.relative_to(DEMO_JOB.parents[1])})")
+    dm.add_argument(
+        "job",
+        nargs="?",
+        default=None,
+        help=f"job JSON file (default: {DEMO_JOB.relative_to(DEMO_JOB.parents[1])})",
+    )
     dm.add_argument("--out", default="out", help="output directory (default: out)")
-    dm.add_argument("--data-dir", default=None,
-                    help="the service's data directory (default: CELLPLACE_DATA_DIR or "
-                    "./cellplace-data)")
-    dm.add_argument("--workers", type=int, default=None,
-                    help="worker processes (default: cores - 1, at least 1)")
-    dm.add_argument("--keep-serving", action="store_true",
-                    help="leave the service running after the job (Ctrl-C stops it)")
+    dm.add_argument(
+        "--data-dir",
+        default=None,
+        help="the service's data directory (default: CELLPLACE_DATA_DIR or ./cellplace-data)",
+    )
+    dm.add_argument(
+        "--workers",
+        type=int,
+        default=None,
+        help="worker processes (default: cores - 1, at least 1)",
+    )
+    dm.add_argument(
+        "--keep-serving",
+        action="store_true",
+        help="leave the service running after the job (Ctrl-C stops it)",
+    )
     dm.add_argument("--quiet", action="store_true", help="no progress on stderr")
     dm.set_defaults(func=_demo)
     return parser

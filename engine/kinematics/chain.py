@@ -8,7 +8,7 @@ of its own frame; the flange (``tool0``, REP-199) is a fixed placement in the la
 
 pinocchio is the reference implementation (``engine.robots.model`` builds a ``pin.Model`` from the
 same numbers and the tests compare both); this version evaluates a whole batch of samples per
-call, which is what the optimiser's objective needs (DESIGN.md: batch the work), the frames as a
+call, which is what the optimiser's objective needs (docs/architecture.md: batch the work), the frames as a
 compiled loop (:mod:`engine.compiled`) and the Jacobian in numpy.
 """
 
@@ -109,8 +109,9 @@ def manipulability_measure(J: Array) -> Array:
 
 
 @kernel
-def _frames(q: Array, A: Array, B: Array, C: Array, flange: Array,
-            out: Array) -> None:  # pragma: no cover - compiled; tested through frames
+def _frames(
+    q: Array, A: Array, B: Array, C: Array, flange: Array, out: Array
+) -> None:  # pragma: no cover - compiled; tested through frames
     """:meth:`SerialChain.frames` of ``q (M, n)`` into ``out (M, n + 2, 4, 4)``."""
     M, n = q.shape
     joint = np.empty((3, 4))
@@ -122,8 +123,9 @@ def _frames(q: Array, A: Array, B: Array, C: Array, flange: Array,
 
 
 @kernel
-def link_frames(q: Array, A: Array, B: Array, C: Array, flange: Array, F: Array,
-                joint: Array) -> None:  # pragma: no cover - compiled; tested through frames
+def link_frames(
+    q: Array, A: Array, B: Array, C: Array, flange: Array, F: Array, joint: Array
+) -> None:  # pragma: no cover - compiled; tested through frames
     """The top three rows of every frame of one sample ``q (n,)`` into ``F (n + 2, >= 3, 4)``:
     F_0 = I, F_i = F_{i-1} (A_i + sin q_i B_i + (1 - cos q_i) C_i), tool0 = F_n flange.
     Every factor is a rigid transform (B and C are zero outside the rotation block), so only
@@ -145,6 +147,7 @@ def link_frames(q: Array, A: Array, B: Array, C: Array, flange: Array, F: Array,
                     joint[r, c] = flange[r, c]
         for r in range(3):
             for c in range(4):
-                F[i + 1, r, c] = (F[i, r, 0] * joint[0, c] + F[i, r, 1] * joint[1, c]
-                                  + F[i, r, 2] * joint[2, c])
+                F[i + 1, r, c] = (
+                    F[i, r, 0] * joint[0, c] + F[i, r, 1] * joint[1, c] + F[i, r, 2] * joint[2, c]
+                )
             F[i + 1, r, 3] += F[i, r, 3]

@@ -199,10 +199,25 @@ class NumericalIKSolver:
         A, Bt, C = self.chain._rodrigues_terms()
         q_out = np.empty((B, S, self.n))
         residual = np.empty((B, S))
-        _lm_paths(_arg(T), _arg(self.seeds[which]), _arg(self.lower), _arg(self.upper),
-                  _arg(A), _arg(Bt), _arg(C), _arg(self.chain.axes), _arg(self.chain.flange),
-                  int(self.max_iterations), float(self.tol), float(STALL_GAIN),
-                  float(STALL_STEPS), float(LAMBDA_MAX), float(ROTATION_WEIGHT_M), q_out, residual)
+        _lm_paths(
+            _arg(T),
+            _arg(self.seeds[which]),
+            _arg(self.lower),
+            _arg(self.upper),
+            _arg(A),
+            _arg(Bt),
+            _arg(C),
+            _arg(self.chain.axes),
+            _arg(self.chain.flange),
+            int(self.max_iterations),
+            float(self.tol),
+            float(STALL_GAIN),
+            float(STALL_STEPS),
+            float(LAMBDA_MAX),
+            float(ROTATION_WEIGHT_M),
+            q_out,
+            residual,
+        )
         return q_out, residual
 
     def all_solutions(self, T: Array) -> Array:
@@ -224,10 +239,25 @@ def _arg(x: Array) -> Array:
 
 
 @kernel
-def _lm_paths(T: Array, seed: Array, lower: Array, upper: Array, A: Array, B: Array, C: Array,
-              axes: Array, flange: Array, max_iterations: int, tol: float, stall_gain: float,
-              stall_steps: float, lambda_max: float, rotation_weight: float, q_out: Array,
-              residual: Array) -> None:  # pragma: no cover - compiled; tested through solve_paths
+def _lm_paths(
+    T: Array,
+    seed: Array,
+    lower: Array,
+    upper: Array,
+    A: Array,
+    B: Array,
+    C: Array,
+    axes: Array,
+    flange: Array,
+    max_iterations: int,
+    tol: float,
+    stall_gain: float,
+    stall_steps: float,
+    lambda_max: float,
+    rotation_weight: float,
+    q_out: Array,
+    residual: Array,
+) -> None:  # pragma: no cover - compiled; tested through solve_paths
     """:meth:`NumericalIKSolver.solve_paths` (batched branch) of ``T (P, S, 4, 4)`` from the
     paths' seeds ``seed (P, n)`` into ``q_out (P, S, n)`` (NaN where not converged) and
     ``residual (P, S)``: per path, pose by pose, LM as :meth:`NumericalIKSolver.solve_one` with
@@ -270,8 +300,10 @@ def _lm_paths(T: Array, seed: Array, lower: Array, upper: Array, A: Array, B: Ar
             lam = 1e-3
             stalled = 0
             for _ in range(max_iterations):
-                if (math.sqrt(e[0] * e[0] + e[1] * e[1] + e[2] * e[2]) < tol
-                        and math.sqrt(e[3] * e[3] + e[4] * e[4] + e[5] * e[5]) < tol):
+                if (
+                    math.sqrt(e[0] * e[0] + e[1] * e[1] + e[2] * e[2]) < tol
+                    and math.sqrt(e[3] * e[3] + e[4] * e[4] + e[5] * e[5]) < tol
+                ):
                     break
                 # dq = J^T (J J^T + lambda (1 + cost) I)^-1 e
                 for r in range(6):
@@ -364,9 +396,20 @@ def _clip(x: float, lo: float, hi: float) -> float:
 
 
 @kernel
-def _tool_error(q: Array, A: Array, B: Array, C: Array, axes: Array, flange: Array,
-                goal: Array, F: Array, joint: Array, rel: Array, e: Array,
-                J: Array) -> None:  # pragma: no cover - compiled; tested through solve_paths
+def _tool_error(
+    q: Array,
+    A: Array,
+    B: Array,
+    C: Array,
+    axes: Array,
+    flange: Array,
+    goal: Array,
+    F: Array,
+    joint: Array,
+    rel: Array,
+    e: Array,
+    J: Array,
+) -> None:  # pragma: no cover - compiled; tested through solve_paths
     """Tool-frame pose error ``e (6,) = (R^T (p* - p), log(R^T R*))`` of joints ``q (n,)``
     against ``goal (4, 4)`` and the tool-frame Jacobian ``J (6, n)`` (the base-frame geometric
     Jacobian of :meth:`SerialChain.jacobian`, both halves rotated by ``R^T``). The frames
@@ -396,8 +439,9 @@ def _tool_error(q: Array, A: Array, B: Array, C: Array, axes: Array, flange: Arr
 
 
 @kernel
-def _rotation_log(R: Array,
-                  e: Array) -> None:  # pragma: no cover - compiled; tested through solve_paths
+def _rotation_log(
+    R: Array, e: Array
+) -> None:  # pragma: no cover - compiled; tested through solve_paths
     """:func:`engine.transforms.rotation_vector` of one rotation ``R (3, 3)`` into ``e[3:6]``:
     ``w angle / sin`` from the antisymmetric part ``w = sin angle * axis`` (``w`` itself below
     a sine of 1e-12), and near pi (cos < -0.99) axis * angle as
@@ -431,8 +475,9 @@ def _rotation_log(R: Array,
 
 
 @kernel
-def _cholesky(A: Array, L: Array,
-              ratio: float) -> bool:  # pragma: no cover - compiled; tested through solve_paths
+def _cholesky(
+    A: Array, L: Array, ratio: float
+) -> bool:  # pragma: no cover - compiled; tested through solve_paths
     """Lower Cholesky factor ``L`` of the symmetric ``A (m, m)`` (its lower triangle is
     written); False, with ``L`` incomplete, where a pivot ``L[j, j]^2`` is not above ``ratio``
     times ``A[j, j]``: with ``ratio = 0`` where A is not positive definite, with a positive
@@ -455,8 +500,9 @@ def _cholesky(A: Array, L: Array,
 
 
 @kernel
-def _cho_solve(L: Array, b: Array,
-               x: Array) -> None:  # pragma: no cover - compiled; tested through solve_paths
+def _cho_solve(
+    L: Array, b: Array, x: Array
+) -> None:  # pragma: no cover - compiled; tested through solve_paths
     """``x = (L L^T)^-1 b`` for the lower Cholesky factor ``L (m, m)``."""
     m = L.shape[0]
     for i in range(m):
@@ -472,8 +518,9 @@ def _cho_solve(L: Array, b: Array,
 
 
 @kernel
-def _lu_solve(A: Array, b: Array,
-              x: Array) -> None:  # pragma: no cover - compiled; tested through solve_paths
+def _lu_solve(
+    A: Array, b: Array, x: Array
+) -> None:  # pragma: no cover - compiled; tested through solve_paths
     """``x = A^-1 b`` for ``A (m, m)`` by Gaussian elimination with partial pivoting (the LU of
     ``np.linalg.solve``); ``A`` is overwritten. NaN in, NaN out."""
     m = A.shape[0]

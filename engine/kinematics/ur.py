@@ -4,7 +4,7 @@ The DH table is Universal Robots' published one ("DH parameters for calculations
 and dynamics", universal-robots.com support article): standard DH, ``a = (0, a2, a3, 0, 0, 0)``,
 ``d = (d1, 0, 0, d4, d5, d6)``, ``alpha = (pi/2, 0, 0, pi/2, -pi/2, 0)``, and
 ``T_i = Rz(theta_i) Tz(d_i) Tx(a_i) Rx(alpha_i)``. DH frame 0 is the controller's base frame and
-DH frame 6 is tool0 (DESIGN.md, REP-199).
+DH frame 6 is tool0 (REP-199, docs/architecture.md).
 
 The closed form is the one of K. P. Hawkins, "Analytic inverse kinematics for the Universal Robots
 UR-5/UR-10 arms" (Georgia Tech, 2013) and R. S. Andersen, "Kinematics of a UR5" (Aalborg, 2018):
@@ -114,10 +114,13 @@ class URSolver(AnalyticBranches):
         self.lower = np.asarray(lower, dtype=float)
         self.upper = np.asarray(upper, dtype=float)
         # Floats whatever the parameter file wrote (one compiled signature for every arm).
-        self._lengths = tuple(float(v) for v in (params.d1, params.a2, params.a3, params.d4,
-                                                 params.d5, params.d6))
+        self._lengths = tuple(
+            float(v) for v in (params.d1, params.a2, params.a3, params.d4, params.d5, params.d6)
+        )
 
-    def solve(self, T: Array, branch: int | Array, seed: Array | None = None) -> tuple[Array, Array]:
+    def solve(
+        self, T: Array, branch: int | Array, seed: Array | None = None
+    ) -> tuple[Array, Array]:
         """One branch of the IK for tool0 poses ``T (N, 4, 4)`` in DH frame 0.
 
         ``branch``: one for every pose, or one per pose ``(N,)``.
@@ -176,9 +179,19 @@ class URSolver(AnalyticBranches):
 
 
 @kernel
-def _ur_solve(T: Array, branch: Array, d1: float, a2: float, a3: float, d4: float, d5: float,
-              d6: float, reach_tol: float, q: Array,
-              residual: Array) -> None:  # pragma: no cover - compiled; tested through solve
+def _ur_solve(
+    T: Array,
+    branch: Array,
+    d1: float,
+    a2: float,
+    a3: float,
+    d4: float,
+    d5: float,
+    d6: float,
+    reach_tol: float,
+    q: Array,
+    residual: Array,
+) -> None:  # pragma: no cover - compiled; tested through solve
     """:meth:`URSolver.solve` for poses ``T (N, 4, 4)`` and ``branch (N,)``, into ``q (N, 6)``
     and ``residual (N,)``: the equations of its docstring, pose by pose."""
     la2, la3 = abs(a2), abs(a3)
@@ -221,7 +234,9 @@ def _ur_solve(T: Array, branch: Array, d1: float, a2: float, a3: float, d4: floa
             w0, w1, w2 = w0 - wy * y0, w1 - wy * y1, w2 - wy * y2
             wn = math.sqrt(w0 * w0 + w1 * w1 + w2 * w2)
             if wn > 1e-9:
-                cos_phi5 = min(max((wn * wn + d5 * d5 - l_mid * l_mid) / (2.0 * d5 * wn), -1.0), 1.0)
+                cos_phi5 = min(
+                    max((wn * wn + d5 * d5 - l_mid * l_mid) / (2.0 * d5 * wn), -1.0), 1.0
+                )
                 h0, h1, h2 = w0 / wn, w1 / wn, w2 / wn
             else:
                 cos_phi5, h0, h1, h2 = 1.0, 0.0, 0.0, 1.0
@@ -271,8 +286,9 @@ def _ur_solve(T: Array, branch: Array, d1: float, a2: float, a3: float, d4: floa
 
 
 @kernel
-def _ur_det(q: Array, a2: float, a3: float, d5: float,
-            out: Array) -> None:  # pragma: no cover - compiled; tested through det_jacobian
+def _ur_det(
+    q: Array, a2: float, a3: float, d5: float, out: Array
+) -> None:  # pragma: no cover - compiled; tested through det_jacobian
     """:meth:`URSolver.det_jacobian` of ``q (M, 6)`` into ``out (M,)``."""
     for i in range(q.shape[0]):
         t2, t3, t4, t5 = q[i, 1], q[i, 2], q[i, 3], q[i, 4]

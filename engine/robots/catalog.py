@@ -5,7 +5,7 @@ facts copied from the vendors' DH tables and the ROS-Industrial support packages
 capsules are an engineering approximation sized to the link outlines of the datasheet drawings
 (vendors publish no capsule sizes), placed on the kinematic skeleton.
 
-Frames (DESIGN.md, REP-199): the chain runs from the controller's base frame to tool0.
+Frames (REP-199, docs/architecture.md): the chain runs from the controller's base frame to tool0.
 
 * UR arms: base = DH frame 0, tool0 = DH frame 6.
 * OPW arms: base = the opw_kinematics base (ROS-I ``base_link``, foot of the robot) except where
@@ -61,8 +61,12 @@ class CatalogEntry:
 
 
 _UR_JOINTS = (
-    "shoulder_pan_joint", "shoulder_lift_joint", "elbow_joint",
-    "wrist_1_joint", "wrist_2_joint", "wrist_3_joint",
+    "shoulder_pan_joint",
+    "shoulder_lift_joint",
+    "elbow_joint",
+    "wrist_1_joint",
+    "wrist_2_joint",
+    "wrist_3_joint",
 )
 _UR_DH_SOURCE = (
     "DH table: Universal Robots, 'DH parameters for calculations of kinematics and dynamics' "
@@ -72,96 +76,189 @@ _UR_DH_SOURCE = (
     "config/{m}/physical_parameters.yaml; capsule radii approximated from the datasheet drawing"
 )
 _UR_LIMIT = (2 * np.pi, 2 * np.pi, np.pi, 2 * np.pi, 2 * np.pi, 2 * np.pi)
-_UR_SMALL_RADII = {"base": 0.076, "link1": 0.062, "upper_arm": 0.056, "elbow": 0.05,
-                   "forearm": 0.045, "wrist": 0.045, "flange": 0.04}
-_UR_LARGE_RADII = {"base": 0.095, "link1": 0.078, "upper_arm": 0.075, "elbow": 0.062,
-                   "forearm": 0.058, "wrist": 0.05, "flange": 0.045}
+_UR_SMALL_RADII = {
+    "base": 0.076,
+    "link1": 0.062,
+    "upper_arm": 0.056,
+    "elbow": 0.05,
+    "forearm": 0.045,
+    "wrist": 0.045,
+    "flange": 0.04,
+}
+_UR_LARGE_RADII = {
+    "base": 0.095,
+    "link1": 0.078,
+    "upper_arm": 0.075,
+    "elbow": 0.062,
+    "forearm": 0.058,
+    "wrist": 0.05,
+    "flange": 0.045,
+}
 
 _ENTRIES: dict[str, CatalogEntry] = {
     e.id: e
     for e in (
         CatalogEntry(
-            id="ur5", name="Universal Robots UR5 (CB3)", vendor="Universal Robots",
+            id="ur5",
+            name="Universal Robots UR5 (CB3)",
+            vendor="Universal Robots",
             source=_UR_DH_SOURCE.format(m="ur5") + "; forearm offset 0.13585 - 0.1197 from "
             "ros-industrial/universal_robot ur5 joint origins",
-            params=URParameters(d1=0.089159, a2=-0.425, a3=-0.39225, d4=0.10915, d5=0.09465, d6=0.0823),
-            lower=tuple(-v for v in _UR_LIMIT), upper=_UR_LIMIT,
-            velocity=(180 * DEG,) * 6, radii=_UR_SMALL_RADII, joint_names=_UR_JOINTS,
+            params=URParameters(
+                d1=0.089159, a2=-0.425, a3=-0.39225, d4=0.10915, d5=0.09465, d6=0.0823
+            ),
+            lower=tuple(-v for v in _UR_LIMIT),
+            upper=_UR_LIMIT,
+            velocity=(180 * DEG,) * 6,
+            radii=_UR_SMALL_RADII,
+            joint_names=_UR_JOINTS,
             ur_offsets=(0.13585, 0.01615),
         ),
         CatalogEntry(
-            id="ur10", name="Universal Robots UR10 (CB3)", vendor="Universal Robots",
+            id="ur10",
+            name="Universal Robots UR10 (CB3)",
+            vendor="Universal Robots",
             source=_UR_DH_SOURCE.format(m="ur10"),
-            params=URParameters(d1=0.1273, a2=-0.612, a3=-0.5723, d4=0.163941, d5=0.1157, d6=0.0922),
-            lower=tuple(-v for v in _UR_LIMIT), upper=_UR_LIMIT,
+            params=URParameters(
+                d1=0.1273, a2=-0.612, a3=-0.5723, d4=0.163941, d5=0.1157, d6=0.0922
+            ),
+            lower=tuple(-v for v in _UR_LIMIT),
+            upper=_UR_LIMIT,
             velocity=(120 * DEG, 120 * DEG, 180 * DEG, 180 * DEG, 180 * DEG, 180 * DEG),
-            radii=_UR_LARGE_RADII, joint_names=_UR_JOINTS, ur_offsets=(0.176, 0.039),
+            radii=_UR_LARGE_RADII,
+            joint_names=_UR_JOINTS,
+            ur_offsets=(0.176, 0.039),
         ),
         CatalogEntry(
-            id="ur5e", name="Universal Robots UR5e", vendor="Universal Robots",
+            id="ur5e",
+            name="Universal Robots UR5e",
+            vendor="Universal Robots",
             source=_UR_DH_SOURCE.format(m="ur5e"),
             params=URParameters(d1=0.1625, a2=-0.425, a3=-0.3922, d4=0.1333, d5=0.0997, d6=0.0996),
-            lower=tuple(-v for v in _UR_LIMIT), upper=_UR_LIMIT,
-            velocity=(180 * DEG,) * 6, radii=_UR_SMALL_RADII, joint_names=_UR_JOINTS,
+            lower=tuple(-v for v in _UR_LIMIT),
+            upper=_UR_LIMIT,
+            velocity=(180 * DEG,) * 6,
+            radii=_UR_SMALL_RADII,
+            joint_names=_UR_JOINTS,
             ur_offsets=(0.138, 0.007),
         ),
         CatalogEntry(
-            id="ur10e", name="Universal Robots UR10e", vendor="Universal Robots",
+            id="ur10e",
+            name="Universal Robots UR10e",
+            vendor="Universal Robots",
             source=_UR_DH_SOURCE.format(m="ur10e"),
-            params=URParameters(d1=0.1807, a2=-0.6127, a3=-0.57155, d4=0.17415, d5=0.11985, d6=0.11655),
-            lower=tuple(-v for v in _UR_LIMIT), upper=_UR_LIMIT,
+            params=URParameters(
+                d1=0.1807, a2=-0.6127, a3=-0.57155, d4=0.17415, d5=0.11985, d6=0.11655
+            ),
+            lower=tuple(-v for v in _UR_LIMIT),
+            upper=_UR_LIMIT,
             velocity=(120 * DEG, 120 * DEG, 180 * DEG, 180 * DEG, 180 * DEG, 180 * DEG),
-            radii=_UR_LARGE_RADII, joint_names=_UR_JOINTS, ur_offsets=(0.1762, 0.0393),
+            radii=_UR_LARGE_RADII,
+            joint_names=_UR_JOINTS,
+            ur_offsets=(0.1762, 0.0393),
         ),
         CatalogEntry(
-            id="kuka_kr6_r900", name="KUKA KR 6 R900 sixx (KR AGILUS)", vendor="KUKA",
+            id="kuka_kr6_r900",
+            name="KUKA KR 6 R900 sixx (KR AGILUS)",
+            vendor="KUKA",
             source="Lengths: ros-industrial/kuka_experimental kuka_kr6_support/urdf/"
             "kr6r900sixx_macro.xacro joint origins (a1 0.025, c1 0.400, c2 0.455, a2 -0.035, "
             "c3 0.420, c4 0.080); offsets and sign corrections of the same family's "
             "config/opw_kinematics_kr6r700sixx.yaml ([0,-90deg,0,0,0,0], [-1,1,1,-1,1,-1]); "
             "limits and speeds: kr6r900sixx_macro.xacro; capsule radii approximated from the "
             "KR AGILUS sixx datasheet drawing",
-            params=OPWParameters(a1=0.025, a2=-0.035, b=0.0, c1=0.400, c2=0.455, c3=0.420, c4=0.080,
-                                 offsets=(0.0, -np.pi / 2, 0.0, 0.0, 0.0, 0.0),
-                                 sign_corrections=(-1, 1, 1, -1, 1, -1)),
+            params=OPWParameters(
+                a1=0.025,
+                a2=-0.035,
+                b=0.0,
+                c1=0.400,
+                c2=0.455,
+                c3=0.420,
+                c4=0.080,
+                offsets=(0.0, -np.pi / 2, 0.0, 0.0, 0.0, 0.0),
+                sign_corrections=(-1, 1, 1, -1, 1, -1),
+            ),
             lower=(-170 * DEG, -190 * DEG, -120 * DEG, -185 * DEG, -120 * DEG, -350 * DEG),
             upper=(170 * DEG, 45 * DEG, 156 * DEG, 185 * DEG, 120 * DEG, 350 * DEG),
             velocity=(360 * DEG, 300 * DEG, 360 * DEG, 381 * DEG, 388 * DEG, 615 * DEG),
-            radii={"base": 0.10, "link1": 0.085, "upper_arm": 0.065, "elbow": 0.06,
-                   "forearm": 0.05, "wrist": 0.045, "flange": 0.035},
+            radii={
+                "base": 0.10,
+                "link1": 0.085,
+                "upper_arm": 0.065,
+                "elbow": 0.06,
+                "forearm": 0.05,
+                "wrist": 0.045,
+                "flange": 0.035,
+            },
             joint_names=tuple(f"joint_a{i}" for i in range(1, 7)),
         ),
         CatalogEntry(
-            id="abb_irb2400", name="ABB IRB 2400/10", vendor="ABB",
+            id="abb_irb2400",
+            name="ABB IRB 2400/10",
+            vendor="ABB",
             source="OPW parameters: Jmeyer1292/opw_kinematics include/opw_kinematics/"
             "opw_parameters_examples.h makeIrb2400_10 (tested there against IKFast); limits and "
             "speeds: ros-industrial/abb abb_irb2400_support/urdf/irb2400_macro.xacro; capsule "
             "radii approximated from the IRB 2400 product specification drawing",
-            params=OPWParameters(a1=0.100, a2=-0.135, b=0.0, c1=0.615, c2=0.705, c3=0.755, c4=0.085,
-                                 offsets=(0.0, 0.0, -np.pi / 2, 0.0, 0.0, 0.0)),
+            params=OPWParameters(
+                a1=0.100,
+                a2=-0.135,
+                b=0.0,
+                c1=0.615,
+                c2=0.705,
+                c3=0.755,
+                c4=0.085,
+                offsets=(0.0, 0.0, -np.pi / 2, 0.0, 0.0, 0.0),
+            ),
             lower=(-3.1416, -1.7453, -1.0472, -3.49, -2.0944, -6.9813),
             upper=(3.1416, 1.9199, 1.1345, 3.49, 2.0944, 6.9813),
             velocity=(2.618, 2.618, 2.618, 6.2832, 6.2832, 7.854),
-            radii={"base": 0.22, "link1": 0.16, "upper_arm": 0.11, "elbow": 0.11,
-                   "forearm": 0.085, "wrist": 0.075, "flange": 0.05},
+            radii={
+                "base": 0.22,
+                "link1": 0.16,
+                "upper_arm": 0.11,
+                "elbow": 0.11,
+                "forearm": 0.085,
+                "wrist": 0.075,
+                "flange": 0.05,
+            },
         ),
         CatalogEntry(
-            id="fanuc_m10ia", name="FANUC M-10iA", vendor="FANUC",
+            id="fanuc_m10ia",
+            name="FANUC M-10iA",
+            vendor="FANUC",
             source="OPW parameters: ros-industrial/fanuc fanuc_m10ia_support/config/"
             "opw_parameters_m10ia.yaml; limits and speeds: fanuc_m10ia_support/urdf/"
             "m10ia_macro.xacro (ROS-I joint convention: J3 not coupled to J2); base = ROS-I "
             "base_link; capsule radii approximated from the M-10iA datasheet drawing",
-            params=OPWParameters(a1=0.15, a2=-0.20, b=0.0, c1=0.45, c2=0.60, c3=0.64, c4=0.10,
-                                 offsets=(0.0, 0.0, -np.pi / 2, 0.0, 0.0, np.pi),
-                                 sign_corrections=(1, 1, -1, -1, -1, -1)),
+            params=OPWParameters(
+                a1=0.15,
+                a2=-0.20,
+                b=0.0,
+                c1=0.45,
+                c2=0.60,
+                c3=0.64,
+                c4=0.10,
+                offsets=(0.0, 0.0, -np.pi / 2, 0.0, 0.0, np.pi),
+                sign_corrections=(1, 1, -1, -1, -1, -1),
+            ),
             lower=(-3.14, -1.57, -3.14, -3.31, -3.31, -6.28),
             upper=(3.14, 2.79, 4.61, 3.31, 3.31, 6.28),
             velocity=(3.67, 3.32, 3.67, 6.98, 6.98, 10.47),
-            radii={"base": 0.17, "link1": 0.13, "upper_arm": 0.09, "elbow": 0.09,
-                   "forearm": 0.075, "wrist": 0.065, "flange": 0.045},
+            radii={
+                "base": 0.17,
+                "link1": 0.13,
+                "upper_arm": 0.09,
+                "elbow": 0.09,
+                "forearm": 0.075,
+                "wrist": 0.065,
+                "flange": 0.045,
+            },
         ),
         CatalogEntry(
-            id="staubli_tx2_90", name="Staubli TX2-90", vendor="Staubli",
+            id="staubli_tx2_90",
+            name="Staubli TX2-90",
+            vendor="Staubli",
             source="OPW parameters: ros-industrial/staubli_experimental staubli_tx2_90_support/"
             "config/opw_parameters_tx2_90.yaml (c1 0.478 above base_link); base = the ROS-I "
             "'base' frame (Staubli World), 0.478 above base_link per urdf/tx2_90_macro.xacro, "
@@ -171,8 +268,15 @@ _ENTRIES: dict[str, CatalogEntry] = {
             lower=(-180 * DEG, -130 * DEG, -145 * DEG, -270 * DEG, -115 * DEG, -270 * DEG),
             upper=(180 * DEG, 147.5 * DEG, 145 * DEG, 270 * DEG, 140 * DEG, 270 * DEG),
             velocity=(400 * DEG, 400 * DEG, 430 * DEG, 540 * DEG, 475 * DEG, 760 * DEG),
-            radii={"base": 0.13, "link1": 0.11, "upper_arm": 0.085, "elbow": 0.08,
-                   "forearm": 0.065, "wrist": 0.055, "flange": 0.04},
+            radii={
+                "base": 0.13,
+                "link1": 0.11,
+                "upper_arm": 0.085,
+                "elbow": 0.08,
+                "forearm": 0.065,
+                "wrist": 0.055,
+                "flange": 0.04,
+            },
             floor_z=-0.478,
         ),
     )
@@ -201,13 +305,21 @@ def _opw_capsules(p: OPWParameters, r: dict[str, float], floor_z: float) -> tupl
         Capsule(1, v([0.0, 0.0, column_top]), v([p.a1, p.b, p.c1]), r["link1"], "link1"),
         Capsule(2, v([0.0, 0.0, 0.0]), v([0.0, 0.0, p.c2]), r["upper_arm"], "upper_arm"),
         Capsule(3, v([0.0, 0.0, 0.0]), v([p.a2, 0.0, 0.0]), r["elbow"], "elbow"),
-        Capsule(4, v([0.0, 0.0, 0.0]), v([0.0, 0.0, max(p.c3 - r["wrist"], 0.0)]), r["forearm"], "forearm"),
+        Capsule(
+            4,
+            v([0.0, 0.0, 0.0]),
+            v([0.0, 0.0, max(p.c3 - r["wrist"], 0.0)]),
+            r["forearm"],
+            "forearm",
+        ),
         Capsule(5, v([0.0, 0.0, 0.0]), v([0.0, 0.0, 0.0]), r["wrist"], "wrist"),
         Capsule(6, v([0.0, 0.0, -0.5 * p.c4]), v([0.0, 0.0, 0.0]), r["flange"], "flange"),
     )
 
 
-def _ur_capsules(p: URParameters, r: dict[str, float], offsets: tuple[float, float]) -> tuple[Capsule, ...]:
+def _ur_capsules(
+    p: URParameters, r: dict[str, float], offsets: tuple[float, float]
+) -> tuple[Capsule, ...]:
     """Capsules on the link frames of :func:`ur_chain` (link i = DH frame i-1 turned by q_i).
 
     The upper arm runs ``shoulder_offset`` along the shoulder axis from the DH line, the forearm
@@ -249,7 +361,11 @@ NEAR_ALWAYS = 0.05
 
 
 def self_collision_pairs(
-    chain: SerialChain, capsules: tuple[Capsule, ...], lower: Array, upper: Array, samples: int = 4000
+    chain: SerialChain,
+    capsules: tuple[Capsule, ...],
+    lower: Array,
+    upper: Array,
+    samples: int = 4000,
 ) -> Array:
     """Capsule pairs to check for self collision, ``(P, 2)``.
 
@@ -267,8 +383,10 @@ def self_collision_pairs(
 
     def world(c: Capsule) -> tuple[Array, Array]:
         Fc = F[:, c.frame]
-        return (np.einsum("nij,j->ni", Fc[:, :3, :3], c.p0) + Fc[:, :3, 3],
-                np.einsum("nij,j->ni", Fc[:, :3, :3], c.p1) + Fc[:, :3, 3])
+        return (
+            np.einsum("nij,j->ni", Fc[:, :3, :3], c.p0) + Fc[:, :3, 3],
+            np.einsum("nij,j->ni", Fc[:, :3, :3], c.p1) + Fc[:, :3, 3],
+        )
 
     ends = [world(c) for c in capsules]
     pairs = []

@@ -13,7 +13,9 @@ from engine.transforms import Array
 
 
 def _se3(T: Array) -> pin.SE3:
-    return pin.SE3(np.asarray(T[:3, :3], dtype=float).copy(), np.asarray(T[:3, 3], dtype=float).copy())
+    return pin.SE3(
+        np.asarray(T[:3, :3], dtype=float).copy(), np.asarray(T[:3, 3], dtype=float).copy()
+    )
 
 
 def _revolute(axis: Array) -> pin.JointModel:

@@ -1,6 +1,6 @@
 """A custom robot from URDF text: the serial chain between two links, limits, capsules, numerical IK.
 
-Choices (DESIGN.md: write them down):
+Choices (written down, as docs/architecture.md says):
 
 * The URDF is validated with pinocchio (``pin.buildModelFromXML``); the chain between
   ``base_link`` and ``tip_link`` is read with ``xml.etree`` so that fixed joints fold into the
@@ -78,8 +78,12 @@ def _parse_joints(root: ET.Element) -> dict[str, _Joint]:
         child = el.find("child")
         if parent is None or child is None:
             raise InvalidJob(FIELD, f"joint '{name}' lacks <parent> or <child>")
-        axis = _floats(el.find("axis").get("xyz") if el.find("axis") is not None else None, 3,
-                       (1.0, 0.0, 0.0), f"joint '{name}' axis")
+        axis = _floats(
+            el.find("axis").get("xyz") if el.find("axis") is not None else None,
+            3,
+            (1.0, 0.0, 0.0),
+            f"joint '{name}' axis",
+        )
         norm = np.linalg.norm(axis)
         if jtype in ("revolute", "continuous") and norm < 1e-12:
             raise InvalidJob(FIELD, f"joint '{name}' has a zero axis")
@@ -88,23 +92,42 @@ def _parse_joints(root: ET.Element) -> dict[str, _Joint]:
             lower, upper = -2 * np.pi, 2 * np.pi
         elif jtype == "revolute":
             if lim is None or lim.get("lower") is None or lim.get("upper") is None:
-                raise InvalidJob(FIELD, f"revolute joint '{name}' needs <limit lower=... upper=...>")
+                raise InvalidJob(
+                    FIELD, f"revolute joint '{name}' needs <limit lower=... upper=...>"
+                )
             lower = float(_floats(lim.get("lower"), 1, (0.0,), f"joint '{name}' limit lower")[0])
             upper = float(_floats(lim.get("upper"), 1, (0.0,), f"joint '{name}' limit upper")[0])
             if not lower < upper:
-                raise InvalidJob(FIELD, f"joint '{name}': limit lower {lower} is not below upper {upper}")
+                raise InvalidJob(
+                    FIELD, f"joint '{name}': limit lower {lower} is not below upper {upper}"
+                )
         else:
             lower, upper = 0.0, 0.0
-        velocity = float(_floats(lim.get("velocity") if lim is not None else None, 1, (np.pi,),
-                                 f"joint '{name}' limit velocity")[0])
+        velocity = float(
+            _floats(
+                lim.get("velocity") if lim is not None else None,
+                1,
+                (np.pi,),
+                f"joint '{name}' limit velocity",
+            )[0]
+        )
         joints[child.get("link", "")] = _Joint(
-            name, jtype, parent.get("link", ""), child.get("link", ""), _origin(el.find("origin"), f"joint '{name}'"),
-            axis / max(norm, 1e-300), lower, upper, velocity if velocity > 0 else np.pi,
+            name,
+            jtype,
+            parent.get("link", ""),
+            child.get("link", ""),
+            _origin(el.find("origin"), f"joint '{name}'"),
+            axis / max(norm, 1e-300),
+            lower,
+            upper,
+            velocity if velocity > 0 else np.pi,
         )
     return joints
 
 
-def _collision_capsules(link: ET.Element, frame: int, placement: Array, notes: list[str]) -> list[Capsule]:
+def _collision_capsules(
+    link: ET.Element, frame: int, placement: Array, notes: list[str]
+) -> list[Capsule]:
     """Capsules of one link's ``<collision>`` primitives, placed by ``placement`` in ``frame``."""
     out: list[Capsule] = []
     lname = link.get("name", "?")
@@ -157,7 +180,9 @@ def load_urdf_robot(
             does not have 6 or 7 revolute joints on it.
     """
     if len(urdf_xml.encode("utf-8")) > max_bytes:
-        raise InvalidJob(FIELD, f"URDF is {len(urdf_xml.encode('utf-8'))} bytes; at most {max_bytes} allowed")
+        raise InvalidJob(
+            FIELD, f"URDF is {len(urdf_xml.encode('utf-8'))} bytes; at most {max_bytes} allowed"
+        )
     if "<!DOCTYPE" in urdf_xml or "<!ENTITY" in urdf_xml:
         raise InvalidJob(FIELD, "DOCTYPE / ENTITY declarations are not allowed in a URDF")
     try:
@@ -168,11 +193,16 @@ def load_urdf_robot(
         raise InvalidJob(FIELD, f"root element is <{root.tag}>, a URDF needs <robot>")
     links = {el.get("name", ""): el for el in root.findall("link")}
     if not links:
-        raise InvalidJob(FIELD, "the URDF defines no <link> elements; a robot needs its links "
-                         "and the joints between them")
+        raise InvalidJob(
+            FIELD,
+            "the URDF defines no <link> elements; a robot needs its links "
+            "and the joints between them",
+        )
     for which, name in (("base_link", base_link), ("tip_link", tip_link)):
         if name not in links:
-            raise InvalidJob(FIELD, f"{which} '{name}' not found; links are {', '.join(sorted(links))}")
+            raise InvalidJob(
+                FIELD, f"{which} '{name}' not found; links are {', '.join(sorted(links))}"
+            )
     try:
         pin.buildModelFromXML(urdf_xml)
     except (RuntimeError, ValueError) as exc:  # pinocchio states its reason in the message
@@ -183,14 +213,21 @@ def load_urdf_robot(
     link = tip_link
     while link != base_link:
         if link not in joints:
-            raise InvalidJob(FIELD, f"no chain from '{base_link}' to '{tip_link}': '{link}' has no parent joint")
+            raise InvalidJob(
+                FIELD, f"no chain from '{base_link}' to '{tip_link}': '{link}' has no parent joint"
+            )
         j = joints[link]
         path.append(j)
         link = j.parent
     path.reverse()
-    bad = [f"{j.name} ({j.type})" for j in path if j.type not in ("revolute", "continuous", "fixed")]
+    bad = [
+        f"{j.name} ({j.type})" for j in path if j.type not in ("revolute", "continuous", "fixed")
+    ]
     if bad:
-        raise InvalidJob(FIELD, f"only revolute, continuous and fixed joints are supported; found {', '.join(bad)}")
+        raise InvalidJob(
+            FIELD,
+            f"only revolute, continuous and fixed joints are supported; found {', '.join(bad)}",
+        )
     moving = [j for j in path if j.type != "fixed"]
     if len(moving) not in (6, 7):
         raise InvalidJob(
@@ -227,7 +264,9 @@ def load_urdf_robot(
         source += f"; collision meshes ignored (no capsule): {', '.join(notes)}"
     caps = tuple(capsules)
     pairs = self_collision_pairs(chain, caps, lo, hi) if caps else np.zeros((0, 2), dtype=int)
-    reach = float(sum(np.linalg.norm(o[:3, 3]) for o in origins[1:]) + np.linalg.norm(pending[:3, 3]))
+    reach = float(
+        sum(np.linalg.norm(o[:3, 3]) for o in origins[1:]) + np.linalg.norm(pending[:3, 3])
+    )
     return RobotModel(
         id=robot_id,
         name=root.get("name", robot_id),

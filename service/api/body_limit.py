@@ -1,6 +1,6 @@
 """Request body limit, enforced while the body streams in (a pure ASGI middleware).
 
-uvicorn sets no limit on request bodies (DESIGN.md), so without one a client could make the
+uvicorn sets no limit on request bodies (docs/architecture.md), so without one a client could make the
 service buffer gigabytes. This middleware answers 413 with a problem body:
 
 * at once, without reading anything, when ``Content-Length`` announces more than the limit;

@@ -126,7 +126,9 @@ def problem_body(
 class ProblemResponse(Response):
     """A JSON response with the problem media type."""
 
-    media_type = PROBLEM_MEDIA_TYPE
+    # starlette's Response says `media_type = None` without an annotation, so mypy takes None
+    # as its type; its own JSONResponse overrides it with a string the same way.
+    media_type = PROBLEM_MEDIA_TYPE  # type: ignore[assignment]
 
     def render(self, content: Any) -> bytes:
         return json.dumps(

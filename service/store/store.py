@@ -211,8 +211,8 @@ def _mesh_record(row: Mapping[Any, Any]) -> MeshRecord:
         format=row["format"],
         units=row["units"],
         triangles=row["triangles"],
-        bbox_min=tuple(bbox["min"]),  # type: ignore[arg-type]
-        bbox_max=tuple(bbox["max"]),  # type: ignore[arg-type]
+        bbox_min=tuple(bbox["min"]),
+        bbox_max=tuple(bbox["max"]),
         size_bytes=row["size_bytes"],
         created_at=row["created_at"],
     )
