@@ -200,8 +200,12 @@ def engine_failures(schema: Any) -> list[str]:
 def test_api_conforms_to_the_committed_contract(contract_schema: Any) -> None:
     """The example, coverage and fuzzing phases on every operation, every default check; the
     message lists each failure with the request that reproduces it."""
-    contract_schema.config.phases.update(phases=["examples", "coverage", "fuzzing"])
-    failures = engine_failures(contract_schema)
+    schema = schemathesis.openapi.from_dict(COMMITTED, config=contract_config(KEY_AUTH))
+    schema.app = contract_schema.app
+    # Stateful runs are the next test's (its own state machine empties the store per run);
+    # a config of its own, so the shared fixture's phases stay as they are.
+    schema.config.phases.update(phases=["examples", "coverage", "fuzzing"])
+    failures = engine_failures(schema)
     assert not failures, "\n".join(failures)
 
 
