@@ -197,11 +197,11 @@ def engine_failures(schema: Any) -> list[str]:
 
 
 @pytest.mark.slow
-def test_api_conforms_to_the_committed_contract(contract_schema: Any) -> None:
+def test_api_conforms_to_the_committed_contract(contract_app: FastAPI) -> None:
     """The example, coverage and fuzzing phases on every operation, every default check; the
     message lists each failure with the request that reproduces it."""
     schema = schemathesis.openapi.from_dict(COMMITTED, config=contract_config(KEY_AUTH))
-    schema.app = contract_schema.app
+    schema.app = contract_app
     # Stateful runs are the next test's (its own state machine empties the store per run);
     # a config of its own, so the shared fixture's phases stay as they are.
     schema.config.phases.update(phases=["examples", "coverage", "fuzzing"])
