@@ -58,7 +58,6 @@ def _get(ctx: Context, tenant: str, job_id: str) -> JobRecord:
     record = ctx.store.get_job(tenant, job_id, with_spec=False)
     if record is None:
         raise _not_found(job_id)
-    ctx.metrics.watch(record)
     return record
 
 
@@ -120,7 +119,7 @@ def create_job(
     quaternions `quat_wxyz`). `links.replay` and `links.programs` name the export endpoints of
     a later version and answer 404 for now.
     """
-    robot_id = admit_job(job, tenant, ctx.store)
+    robot_id = admit_job(job, tenant, ctx.store, ctx.sandbox)
     spec: dict[str, Any] = job.model_dump(mode="json")
     try:
         record, created = ctx.store.create_job(
@@ -136,7 +135,6 @@ def create_job(
             errors=[{"field": "Idempotency-Key", "message": "used before with another body"}],
             job_id=exc.job_id,
         ) from None
-    ctx.metrics.watch(record)
     resource = job_resource(record, root_path(request))
     response.status_code = 202 if created else 200
     response.headers["Location"] = resource.links.self
@@ -238,7 +236,6 @@ def cancel_job(request: Request, ctx: Context, tenant: Tenant, job_id: JobId) ->
     record = ctx.store.request_cancel(tenant, job_id)
     if record is None:
         raise _not_found(job_id)
-    ctx.metrics.watch(record)
     return job_resource(record, root_path(request))
 
 
@@ -254,7 +251,6 @@ def delete_job(ctx: Context, tenant: Tenant, job_id: JobId) -> Response:
     """Delete the job and its result; a running job is cancelled first."""
     if not ctx.store.delete_job(tenant, job_id):
         raise _not_found(job_id)
-    ctx.metrics.forget(tenant, job_id)
     return Response(status_code=204)
 
 

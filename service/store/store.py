@@ -39,11 +39,11 @@ from typing import Any
 from sqlalchemy import (
     ColumnElement,
     and_,
+    case,
     delete,
     event,
     func,
     insert,
-    literal,
     or_,
     select,
     update,
@@ -65,7 +65,6 @@ from service.store.tables import (
     IDEMPOTENCY_KEY_MAX,
     ROBOT_ID_MAX,
     TENANT_MAX,
-    UTCDateTime,
     jobs,
     meshes,
     results,
@@ -590,9 +589,7 @@ class Store:
                             lease_token=token,
                             lease_expires_at=lease_expires_at,
                             lease_seconds=lease_s,
-                            started_at=func.coalesce(
-                                jobs.c.started_at, literal(now, UTCDateTime())
-                            ),
+                            started_at=now,  # this claim's start: solve time is the last run's
                             updated_at=now,
                         )
                         .returning(*jobs.c)
@@ -724,6 +721,74 @@ class Store:
                 )
             )
         return changed.rowcount > 0
+
+    def abandon(self, token: str) -> bool:
+        """Put back a job whose worker died (the supervisor saw it go): queued again at once
+        rather than after its lease, the attempt counted (``max_attempts`` still ends a job
+        that kills every worker), its progress cleared so no dashboard shows a frozen one; a job
+        whose cancel was requested is cancelled instead. False when the claim is lost."""
+        now = utcnow()
+        with self._transaction(writes=True) as connection:
+            cancel = connection.execute(
+                select(jobs.c.cancel_requested).where(self._fenced(token))
+            ).scalar_one_or_none()
+            if cancel is None:
+                return False
+            values: dict[str, Any] = (
+                {"status": JobStatus.CANCELLED.value, "finished_at": now}
+                if cancel
+                else {
+                    "status": JobStatus.QUEUED.value,
+                    "progress_stage": None,
+                    "progress_fraction": 0.0,
+                    "progress_iteration": 0,
+                    "progress_best": None,
+                }
+            )
+            changed = connection.execute(
+                update(jobs)
+                .where(self._fenced(token))
+                .values(
+                    worker_id=None,
+                    lease_token=None,
+                    lease_expires_at=None,
+                    updated_at=now,
+                    **values,
+                )
+            )
+        return changed.rowcount > 0
+
+    def solve_time_histogram(
+        self, buckets: tuple[float, ...]
+    ) -> dict[JobStatus, tuple[list[int], float, int]]:
+        """All tenants (for /metrics): per final status, the cumulative count of jobs whose last
+        run (``finished_at - started_at``) took at most each bucket's seconds, the sum of those
+        seconds and the count. Counted by the database at each call, so every API process
+        reports the same numbers and no job is counted twice. Jobs that never ran (cancelled
+        while queued) have no start and are left out."""
+        if self.backend == "sqlite":
+            seconds = (func.julianday(jobs.c.finished_at) - func.julianday(jobs.c.started_at)) * (
+                86400.0
+            )
+        else:
+            seconds = func.extract("epoch", jobs.c.finished_at - jobs.c.started_at)
+        columns = [func.count(), func.coalesce(func.sum(seconds), 0.0)]
+        columns += [func.sum(case((seconds <= bound, 1), else_=0)) for bound in buckets]
+        query = (
+            select(jobs.c.status, *columns)
+            .where(jobs.c.started_at.is_not(None), jobs.c.finished_at.is_not(None))
+            .where(jobs.c.status.in_([s.value for s in JobStatus if s.terminal]))
+            .group_by(jobs.c.status)
+        )
+        out: dict[JobStatus, tuple[list[int], float, int]] = {}
+        with self._transaction(writes=False) as connection:
+            for status, count, total, *cumulative in connection.execute(query):
+                out[JobStatus(status)] = (
+                    [int(c or 0) for c in cumulative],
+                    max(0.0, float(total or 0.0)),
+                    int(count),
+                )
+        return out
 
     # -- meshes -------------------------------------------------------------------------------
     def put_mesh(

@@ -89,27 +89,30 @@ def test_metrics_count_jobs_by_status_and_time_requests_by_route(client: TestCli
     assert not any(ids[0] in str(labels) for _, labels in m)  # templates, never concrete ids
 
 
-def test_solve_time_is_observed_once_per_finished_job(client: TestClient, store: Store) -> None:
+def test_solve_time_counts_each_finished_job_once_in_every_api_process(
+    client: TestClient, store: Store
+) -> None:
     job = client.post("/v1/jobs", json=EXAMPLE_JOB).json()
     claim = store.claim_next("test-worker", lease_s=30.0, max_attempts=3)
     assert claim is not None
     outcome = (("outcome", "succeeded"),)
-    assert ("cellplace_job_solve_seconds_count", outcome) not in samples(
-        client.get("/metrics").text
-    )
+    assert samples(client.get("/metrics").text)[("cellplace_job_solve_seconds_count", outcome)] == 0
     result = {"feasible": False}  # the store keeps any JSON; the API never parses it
     assert store.finish(claim.token, result, feasible=False)
-    m = samples(client.get("/metrics").text)  # seen finished at the scrape
-    assert m[("cellplace_job_solve_seconds_count", outcome)] == 1
-    assert m[("cellplace_job_solve_seconds_sum", outcome)] >= 0
-    client.get(f"/v1/jobs/{job['id']}")
-    m = samples(client.get("/metrics").text)
-    assert m[("cellplace_job_solve_seconds_count", outcome)] == 1
+    # A second API process over the same store (several pollers, several processes).
+    other_process = TestClient(create_app(Settings(api_keys=[]), store))
+    for scraped in (client, other_process, client):
+        client.get(f"/v1/jobs/{job['id']}")
+        m = samples(scraped.get("/metrics").text)
+        assert m[("cellplace_job_solve_seconds_count", outcome)] == 1
+        assert m[("cellplace_job_solve_seconds_sum", outcome)] >= 0
+        le_inf = (("le", "+Inf"), ("outcome", "succeeded"))
+        assert m[("cellplace_job_solve_seconds_bucket", le_inf)] == 1
     # A job cancelled before any worker took it never ran: not a solve time.
-    other = client.post("/v1/jobs", json=EXAMPLE_JOB).json()
-    client.post(f"/v1/jobs/{other['id']}/cancel")
+    queued = client.post("/v1/jobs", json=EXAMPLE_JOB).json()
+    client.post(f"/v1/jobs/{queued['id']}/cancel")
     m = samples(client.get("/metrics").text)
-    assert ("cellplace_job_solve_seconds_count", (("outcome", "cancelled"),)) not in m
+    assert m[("cellplace_job_solve_seconds_count", (("outcome", "cancelled"),))] == 0
 
 
 def test_each_app_has_its_own_registry(store: Store) -> None:

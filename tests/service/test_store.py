@@ -482,7 +482,9 @@ def test_an_expired_lease_is_claimed_again_and_the_old_token_is_fenced(
     assert second is not None and second.job.id == job_id
     assert second.token != first.token
     assert second.job.attempts == 2 and second.job.status is JobStatus.RUNNING
-    assert second.job.started_at == first.job.started_at  # first start kept
+    # started_at is this run's start, so the solve time is the last run's.
+    assert first.job.started_at is not None and second.job.started_at is not None
+    assert second.job.started_at >= first.job.started_at
 
     # The first worker comes back from the dead: every write bounces off the fence.
     assert store.heartbeat(first.token, lease_s=30) is None
@@ -656,3 +658,52 @@ def test_status_reads_and_listings_leave_the_job_document_out(store: Store) -> N
     assert listed.id == job.id and listed.spec is None
     claim = store.claim_next("w", 30.0, 3)
     assert claim is not None and claim.job.spec == spec  # the worker gets the document
+
+
+# -- a worker seen dying, and the solve-time histogram ----------------------------------------
+def test_an_abandoned_job_is_queued_at_once_with_its_attempt_counted(store: Store) -> None:
+    job_id = create(store)
+    claim = store.claim_next("dying-worker", lease_s=600, max_attempts=2)
+    assert claim is not None
+    assert store.write_progress(claim.token, Progress("sumt", 0.5, 7, 3.0)) is True
+    assert store.abandon(claim.token)
+    job = store.get_job("acme", job_id)
+    assert job is not None and job.status is JobStatus.QUEUED and job.attempts == 1
+    assert job.progress.stage is None and job.progress.iteration == 0  # nothing frozen shown
+    assert store.abandon(claim.token) is False  # the old token is fenced off
+    again = store.claim_next("next-worker", lease_s=600, max_attempts=2)
+    assert again is not None and again.job.attempts == 2
+    assert store.abandon(again.token)
+    # Two claims were used up: the next claim fails the job rather than run it a third time.
+    assert store.claim_next("third-worker", lease_s=600, max_attempts=2) is None
+    failed = store.get_job("acme", job_id)
+    assert failed is not None and failed.status is JobStatus.FAILED
+
+
+def test_an_abandoned_job_whose_cancel_was_requested_is_cancelled(store: Store) -> None:
+    job_id = create(store)
+    claim = store.claim_next("dying-worker", lease_s=600, max_attempts=3)
+    assert claim is not None
+    assert store.request_cancel("acme", job_id) is not None
+    assert store.abandon(claim.token)
+    job = store.get_job("acme", job_id)
+    assert job is not None and job.status is JobStatus.CANCELLED
+
+
+def test_solve_time_histogram_counts_last_runs_by_outcome(store: Store) -> None:
+    buckets = (0.5, 60.0)
+    assert store.solve_time_histogram(buckets) == {}
+    for n, outcome in enumerate(("succeeded", "failed", "succeeded")):
+        create(store, n=n)
+        claim = store.claim_next("w", lease_s=600, max_attempts=3)
+        assert claim is not None
+        if outcome == "succeeded":
+            assert store.finish(claim.token, {"n": n}, feasible=True)
+        else:
+            assert store.fail(claim.token, {"type": "about:blank", "title": "x", "status": 500})
+    create(store, n=9)  # queued, never run: not counted
+    histogram = store.solve_time_histogram(buckets)
+    assert set(histogram) == {JobStatus.SUCCEEDED, JobStatus.FAILED}
+    cumulative, total, count = histogram[JobStatus.SUCCEEDED]
+    assert count == 2 and cumulative == [2, 2] and 0.0 <= total < 1.0
+    assert histogram[JobStatus.FAILED][2] == 1
