@@ -8,10 +8,13 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
-from typing import Annotated, Literal
+from typing import TYPE_CHECKING, Annotated, Literal
 
 from pydantic import Field, SecretStr, field_validator
 from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
+
+if TYPE_CHECKING:
+    from service.sandbox import SandboxLimits
 
 
 def _default_workers() -> int:
@@ -88,12 +91,50 @@ class Settings(BaseSettings):
         description="Largest request body, bytes (enforced while streaming; 413 beyond).",
     )
 
+    parse_processes: int = Field(
+        default=2,
+        ge=1,
+        le=64,
+        description="Processes of the document sandbox of each API process: URDFs and meshes "
+        "parsed at once (a request waits up to parse_queue_s for one, then 503).",
+    )
+    parse_memory_mb: int = Field(
+        default=1024,
+        ge=64,
+        description="Memory one document parse may take beyond the parser's own imports, MiB "
+        "(an address-space limit; beyond it the document is refused).",
+    )
+    parse_cpu_s: float = Field(
+        default=30.0, gt=0, description="CPU time one document parse may use, seconds."
+    )
+    parse_timeout_s: float = Field(
+        default=30.0, gt=0, description="Wall-clock time one document parse may take, seconds."
+    )
+    parse_queue_s: float = Field(
+        default=5.0,
+        ge=0,
+        description="How long a request waits for a free document parser before a 503 "
+        "problem with Retry-After, seconds.",
+    )
+
     @field_validator("api_keys", mode="before")
     @classmethod
     def _comma_separated(cls, value: object) -> object:
         if isinstance(value, str):
             return [k.strip() for k in value.split(",") if k.strip()]
         return value
+
+    def sandbox_limits(self) -> SandboxLimits:
+        """The limits of the document sandbox (:mod:`service.sandbox`)."""
+        from service.sandbox import SandboxLimits
+
+        return SandboxLimits(
+            processes=self.parse_processes,
+            memory_mb=self.parse_memory_mb,
+            cpu_s=self.parse_cpu_s,
+            wall_s=self.parse_timeout_s,
+            queue_wait_s=self.parse_queue_s,
+        )
 
     def store_url(self) -> str:
         """The SQLAlchemy URL of the store (SQLite under data_dir unless database_url is set)."""

@@ -7,9 +7,13 @@ What it cannot know is the service's state and the engine's view of the job:
 * ``part.mesh_id`` is a mesh this tenant uploaded (``POST /v1/meshes``);
 * the job turns into a numeric problem: a URDF loads, branch indices exist for the robot, and an
   inline mesh parses. This runs :func:`engine.problem.build_problem` with collision checking
-  off, which resolves the robot and the path without building collision geometry (a few
-  milliseconds; a URDF's self-collision pairs take about 20 ms), plus our own mesh parser for an
-  inline mesh, which is what a worker would do first anyway.
+  off, which resolves the robot and the path without building collision geometry, plus our own
+  mesh parser for an inline mesh, which is what a worker would do first anyway.
+
+A job with a catalog arm and no inline mesh holds nothing but our own schema's numbers (already
+bounded by it), so it is built here, in a few milliseconds. A job with a URDF (inline, or a
+custom robot's stored one) or an inline mesh is built in the document sandbox
+(:mod:`service.sandbox`), where a parser that crashes or blows up cannot reach the API.
 
 Anything found is a 422 problem naming the field, so a bad job never reaches a worker.
 """
@@ -19,6 +23,8 @@ from __future__ import annotations
 from engine.errors import InvalidJob
 from schemas.job import CollisionOptions, Job, RobotRef
 from service.api.problems import ProblemError, invalid_input
+from service.api.sandboxed import run_sandboxed
+from service.sandbox import DocumentSandbox
 from service.store.store import Store
 
 
@@ -32,7 +38,7 @@ def _known_robots(store: Store, tenant: str) -> list[str]:
     return robot_ids() + sorted(r.id for r in store.list_robots(tenant))
 
 
-def admit_job(job: Job, tenant: str, store: Store) -> str:
+def admit_job(job: Job, tenant: str, store: Store, sandbox: DocumentSandbox) -> str:
     """Check ``job`` for ``tenant``; return the robot label to list it under.
 
     The stored spec stays as the client sent it (a custom robot by id): workers resolve custom
@@ -40,7 +46,8 @@ def admit_job(job: Job, tenant: str, store: Store) -> str:
 
     Raises:
         ProblemError: 422 naming the field (``robot.id``, ``part.mesh_id``, ``robot.urdf``,
-            ``options.branches``, ``part.mesh.data_base64``, ...).
+            ``options.branches``, ``part.mesh.data_base64``, ...); 503 when every document
+            parser is busy.
     """
     from engine.problem import build_problem
     from engine.robots.catalog import robot_ids
@@ -68,23 +75,26 @@ def admit_job(job: Job, tenant: str, store: Store) -> str:
             "returns (meshes belong to the API key that uploaded them)",
         )
 
-    probe = resolved.model_copy(update={"collision": CollisionOptions(enabled=False)})
-    try:
-        problem = build_problem(probe)
-        if job.collision.enabled and job.part.mesh is not None:
-            _check_inline_mesh(job)
-    except InvalidJob as exc:
-        raise _refuse(exc.field, exc.message) from None
-    return ref.id or ref.name or problem.robot.name or "urdf"
-
-
-def _check_inline_mesh(job: Job) -> None:
-    from engine.mesh import decode_base64, load_mesh
-
-    mesh = job.part.mesh
-    assert mesh is not None
-    data = decode_base64(mesh.data_base64, "part.mesh.data_base64")
-    load_mesh(data, mesh.format, mesh.units, field="part.mesh")
+    if resolved.robot.urdf is not None or (job.collision.enabled and job.part.mesh is not None):
+        answer = run_sandboxed(
+            sandbox,
+            "job",
+            {"spec": resolved.model_dump(mode="json")},
+            field="robot.urdf" if resolved.robot.urdf is not None else "part.mesh.data_base64",
+            what="job",
+            # A custom robot's URDF came from the store: the client named it by robot.id.
+            rename=lambda name: (
+                "robot.id" if resolved is not job and name.startswith("robot.") else name
+            ),
+        )
+        robot_name = str(answer.get("robot_name") or "")
+    else:
+        probe = resolved.model_copy(update={"collision": CollisionOptions(enabled=False)})
+        try:
+            robot_name = build_problem(probe).robot.name
+        except InvalidJob as exc:
+            raise _refuse(exc.field, exc.message) from None
+    return ref.id or ref.name or robot_name or "urdf"
 
 
 __all__ = ["admit_job"]

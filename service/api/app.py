@@ -8,7 +8,8 @@ the streaming body limit (413), then FastAPI's routing, with every error an RFC 
 
 from __future__ import annotations
 
-from collections.abc import Callable
+import contextlib
+from collections.abc import AsyncIterator, Callable
 from typing import Any
 
 from fastapi import FastAPI
@@ -21,6 +22,7 @@ from service.api.context import ServiceContext
 from service.api.metrics import HTTPMetricsMiddleware, ServiceMetrics
 from service.api.problems import PROBLEM_MEDIA_TYPE, install_problem_handlers, problem_responses
 from service.api.resources import ProblemDetails
+from service.sandbox import DocumentSandbox
 from service.settings import Settings
 from service.store.store import Store
 
@@ -52,7 +54,10 @@ TAGS = [
 
 
 def create_app(
-    settings: Settings, store: Store, workers_alive: Callable[[], int] | None = None
+    settings: Settings,
+    store: Store,
+    workers_alive: Callable[[], int] | None = None,
+    sandbox: DocumentSandbox | None = None,
 ) -> FastAPI:
     """Build the API.
 
@@ -61,11 +66,23 @@ def create_app(
         store: the job store, migrated; the app only calls it while serving requests.
         workers_alive: how many local worker processes are alive, for /readyz; None when this
             process does not manage workers (readiness then checks the store only).
+        sandbox: where URDFs and meshes are parsed; default: a sandbox of the app's own with
+            the settings' limits, whose processes start on first use and stop with the app.
 
     Returns:
         The ASGI application.
     """
+    owned = sandbox is None
+    documents = sandbox if sandbox is not None else DocumentSandbox(settings.sandbox_limits())
+
+    @contextlib.asynccontextmanager
+    async def lifespan(_app: FastAPI) -> AsyncIterator[None]:
+        yield
+        if owned:
+            documents.close()
+
     app = FastAPI(
+        lifespan=lifespan,
         title="cellplace",
         version=API_VERSION,
         description=DESCRIPTION,
@@ -81,6 +98,7 @@ def create_app(
         keyring=KeyRing(settings.api_keys),
         metrics=metrics,
         workers_alive=workers_alive,
+        sandbox=documents,
     )
     install_problem_handlers(app)
     for module in (jobs, meshes, robots, health):

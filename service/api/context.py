@@ -1,5 +1,6 @@
-"""The collaborators of one app (settings, store, keys, metrics, worker probe), reached from a
-request through ``app.state`` so that two apps in one process share nothing."""
+"""The collaborators of one app (settings, store, keys, metrics, worker probe, document
+sandbox), reached from a request through ``app.state`` so that two apps in one process share
+nothing."""
 
 from __future__ import annotations
 
@@ -11,6 +12,7 @@ from fastapi import Depends, Request
 
 from service.api.auth import KeyRing
 from service.api.metrics import ServiceMetrics
+from service.sandbox import DocumentSandbox
 from service.settings import Settings
 from service.store.store import Store
 
@@ -26,6 +28,7 @@ class ServiceContext:
         metrics: this app's Prometheus registry and instruments.
         workers_alive: live local worker processes, for /readyz; None when this process does not
             manage workers.
+        sandbox: where URDFs and meshes are parsed (:mod:`service.sandbox`).
     """
 
     settings: Settings
@@ -33,6 +36,7 @@ class ServiceContext:
     keyring: KeyRing
     metrics: ServiceMetrics
     workers_alive: Callable[[], int] | None
+    sandbox: DocumentSandbox
 
 
 def service_context(request: Request) -> ServiceContext:

@@ -1,7 +1,8 @@
 """``/v1/meshes``: upload a part mesh once, name it in jobs as ``part.mesh_id``.
 
 Uploads are parsed by our own STL/OBJ parsers (:func:`engine.mesh.load_mesh`), never handed to
-Assimp, and must hold at most 200 000 triangles. The same bytes from the same API key give the
+Assimp, in the document sandbox (:mod:`service.sandbox`: a separate process with memory and time
+limits), and must hold at most 200 000 triangles. The same bytes from the same API key give the
 same id.
 """
 
@@ -11,12 +12,12 @@ from typing import Annotated, Literal
 
 from fastapi import APIRouter, Depends, File, Form, Path, Request, Response, UploadFile
 
-from engine.errors import InvalidJob
 from service.api.auth import Tenant
 from service.api.context import Context, root_path
 from service.api.media_types import require_multipart
 from service.api.problems import ProblemError, invalid_input, problem_responses
 from service.api.resources import MeshResource, mesh_resource
+from service.api.sandboxed import run_sandboxed
 
 router = APIRouter(prefix="/v1/meshes", tags=["meshes"])
 
@@ -114,8 +115,6 @@ def upload_mesh(
     """Parse the file with the service's own parsers, convert to metres for the bounding box,
     and store the original bytes with their units. Upload a large part once and name it in jobs
     as `part.mesh_id` instead of inlining it as base64."""
-    from engine.mesh import load_mesh
-
     data = file.file.read()
     fmt = format or detect_format(file.filename, data)
     if fmt is None:
@@ -129,19 +128,22 @@ def upload_mesh(
             ],
             what="mesh",
         )
-    try:
-        mesh = load_mesh(data, fmt, units, max_triangles=MAX_TRIANGLES, field="file")
-    except InvalidJob as exc:
-        raise invalid_input(
-            [{"field": _field_of(exc.field), "message": exc.message}], what="mesh"
-        ) from None
-    lo, hi = mesh.bounds
+    info = run_sandboxed(
+        ctx.sandbox,
+        "mesh",
+        {"format": fmt, "units": units, "max_triangles": MAX_TRIANGLES, "field": "file"},
+        data,
+        field="file",
+        what="mesh",
+        rename=_field_of,
+    )
+    lo, hi = info["bbox_min"], info["bbox_max"]
     record, created = ctx.store.put_mesh(
         tenant,
         data,
         format=fmt,
         units=units,
-        triangles=mesh.triangle_count,
+        triangles=int(info["triangles"]),
         bbox_min=(float(lo[0]), float(lo[1]), float(lo[2])),
         bbox_max=(float(hi[0]), float(hi[1]), float(hi[2])),
     )

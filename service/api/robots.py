@@ -2,17 +2,15 @@
 
 from __future__ import annotations
 
-from typing import Annotated, Any
+from typing import Annotated
 
-import numpy as np
 from fastapi import APIRouter, Body, Depends, Path, Request, Response
 
-from engine.errors import InvalidJob
 from service.api.auth import Tenant
 from service.api.bodies import strict_body
 from service.api.context import Context, root_path
 from service.api.media_types import require_json
-from service.api.problems import ProblemError, invalid_input, problem_responses
+from service.api.problems import ProblemError, problem_responses
 from service.api.resources import (
     CustomRobotIn,
     RobotList,
@@ -20,6 +18,7 @@ from service.api.resources import (
     catalog_robot_resource,
     custom_robot_resource,
 )
+from service.api.sandboxed import run_sandboxed
 from service.store.store import IdempotencyConflict
 
 router = APIRouter(prefix="/v1/robots", tags=["robots"])
@@ -82,43 +81,6 @@ def get_robot(
     )
 
 
-def robot_summary(body: CustomRobotIn) -> dict[str, Any]:
-    """Load the URDF as the engine will and describe it like a catalog arm.
-
-    Raises:
-        ProblemError: 422 naming ``urdf`` (or ``base_link`` / ``tip_link`` when one is not a
-            link of the document), with the loader's reason.
-    """
-    from engine.robots.urdf import load_urdf_robot
-
-    try:
-        model = load_urdf_robot(body.urdf, body.base_link, body.tip_link, robot_id=body.id)
-    except InvalidJob as exc:
-        field = "urdf"
-        for link_field in ("base_link", "tip_link"):
-            if exc.message.startswith(f"{link_field} "):
-                field = link_field
-        raise invalid_input([{"field": field, "message": exc.message}], what="robot") from None
-    numbers = np.concatenate([model.lower, model.upper, model.velocity, [model.reach]])
-    if not np.all(np.isfinite(numbers)):
-        raise invalid_input(
-            [{"field": "urdf", "message": "joint limits, speeds and link offsets must be finite"}],
-            what="robot",
-        )
-    return {
-        "id": body.id,
-        "name": body.name or body.id,
-        "vendor": "",
-        "kinematics": "urdf",
-        "joints": [
-            {"name": n, "lower": float(lo), "upper": float(hi), "velocity": float(v)}
-            for n, lo, hi, v in zip(model.joint_labels, model.lower, model.upper, model.velocity)
-        ],
-        "reach": float(model.reach),
-        "source": model.source,
-    }
-
-
 @router.post(
     "",
     operation_id="createRobot",
@@ -164,7 +126,8 @@ def create_robot(
 ) -> RobotResource:
     """Validate the URDF by loading it exactly as a job's robot would be loaded (chain from
     `base_link` to `tip_link`, 6 or 7 revolute joints, collision primitives as capsules), then
-    store it for this API key."""
+    store it for this API key. The URDF is parsed in a separate process with memory and time
+    limits; a document that crashes or exhausts the parser is a 422 problem naming `urdf`."""
     from engine.robots.catalog import robot_ids
 
     if body.id in robot_ids():
@@ -175,7 +138,19 @@ def create_robot(
             title="Conflict",
             errors=[{"field": "id", "message": "is a catalog robot id"}],
         )
-    summary = robot_summary(body)
+    summary = run_sandboxed(
+        ctx.sandbox,
+        "robot",
+        {
+            "id": body.id,
+            "name": body.name,
+            "urdf": body.urdf,
+            "base_link": body.base_link,
+            "tip_link": body.tip_link,
+        },
+        field="urdf",
+        what="robot",
+    )
     try:
         record, created = ctx.store.put_robot(
             tenant,
@@ -200,4 +175,4 @@ def create_robot(
     return custom_robot_resource(record)
 
 
-__all__ = ["robot_summary", "router"]
+__all__ = ["router"]

@@ -24,6 +24,7 @@ from sqlalchemy import create_engine
 from sqlalchemy.engine import make_url
 from sqlalchemy.exc import OperationalError
 
+from service.sandbox import DocumentSandbox, SandboxLimits
 from service.store import Store
 
 PG_ADMIN_URL = os.environ.get(
@@ -107,3 +108,13 @@ def store(store_url: str) -> Iterator[Store]:
         yield opened
     finally:
         opened.close()
+
+
+@pytest.fixture(scope="session")
+def sandbox() -> Iterator[DocumentSandbox]:
+    """One document sandbox for the tests' apps (its processes start once, ~1-5 s)."""
+    shared = DocumentSandbox(SandboxLimits(processes=2))
+    try:
+        yield shared
+    finally:
+        shared.close()

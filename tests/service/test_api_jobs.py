@@ -17,6 +17,7 @@ from fastapi.testclient import TestClient
 from engine import solve_job
 from schemas.job import EXAMPLE_JOB, parse_job
 from service.api.app import create_app
+from service.sandbox import DocumentSandbox
 from service.settings import Settings
 from service.store import Progress, Store
 
@@ -24,8 +25,8 @@ PROBLEM = "application/problem+json"
 
 
 @pytest.fixture
-def client(store: Store) -> Iterator[TestClient]:
-    app = create_app(Settings(api_keys=[]), store)
+def client(store: Store, sandbox: DocumentSandbox) -> Iterator[TestClient]:
+    app = create_app(Settings(api_keys=[]), store, sandbox=sandbox)
     with TestClient(app, raise_server_exceptions=False) as test_client:
         yield test_client
 

@@ -16,6 +16,7 @@ from engine.mesh import box_mesh
 from schemas.job import EXAMPLE_JOB
 from service.api.app import create_app
 from service.api.meshes import detect_format
+from service.sandbox import DocumentSandbox
 from service.settings import Settings
 from service.store import Store
 
@@ -23,8 +24,8 @@ PROBLEM = "application/problem+json"
 
 
 @pytest.fixture
-def client(store: Store) -> Iterator[TestClient]:
-    app = create_app(Settings(api_keys=[]), store)
+def client(store: Store, sandbox: DocumentSandbox) -> Iterator[TestClient]:
+    app = create_app(Settings(api_keys=[]), store, sandbox=sandbox)
     with TestClient(app, raise_server_exceptions=False) as test_client:
         yield test_client
 

@@ -15,6 +15,7 @@ from engine.robots.catalog import load_robot, robot_ids
 from engine.transforms import matrix_to_rpy
 from schemas.job import EXAMPLE_JOB, parse_job
 from service.api.app import create_app
+from service.sandbox import DocumentSandbox
 from service.settings import Settings
 from service.store import Store
 
@@ -22,8 +23,8 @@ PROBLEM = "application/problem+json"
 
 
 @pytest.fixture
-def client(store: Store) -> Iterator[TestClient]:
-    app = create_app(Settings(api_keys=[]), store)
+def client(store: Store, sandbox: DocumentSandbox) -> Iterator[TestClient]:
+    app = create_app(Settings(api_keys=[]), store, sandbox=sandbox)
     with TestClient(app, raise_server_exceptions=False) as test_client:
         yield test_client
 
