@@ -40,9 +40,25 @@ Conventions: SI units (metres, radians, seconds; an uploaded mesh may say `mm`),
 Rx(roll). Every error is an RFC 9457 problem (`application/problem+json`) whose `errors` name
 the offending fields in dotted notation, e.g. `path.frames[3].quat_wxyz`.
 
-Authentication: the `X-API-Key` header; each key is a tenant and sees only its own jobs,
-meshes and robots. A service started without keys is open (one tenant) and binds to localhost.
-Request bodies are limited in size (413 beyond).
+Authentication: an API key, sent as `X-API-Key: <key>` or as `Authorization: Bearer <key>`
+(what generated clients send); each key is a tenant and sees only its own jobs, meshes and
+robots. A service started without keys is open (one tenant) and binds to localhost; its own
+`/openapi.json` says so below and marks the key optional. Request bodies are limited in size
+(413 beyond).
+"""
+
+#: The last paragraph of the description of a keyed service's document (the committed one).
+KEYED_NOTE = """\
+This document describes a service with API keys (CELLPLACE_API_KEYS), as the committed
+contract openapi/openapi.json does: every /v1 operation needs a key, in either header, and
+answers 401 without a valid one.
+"""
+
+#: The last paragraph of the description of an open service's document.
+OPEN_NOTE = """\
+This service runs open (no API keys): no /v1 operation needs a key (each lists the empty
+security requirement `{}` among its alternatives), a key that is sent is ignored, and every
+request is the one tenant `public`.
 """
 
 TAGS = [
@@ -117,16 +133,25 @@ def create_app(
 
 
 def build_openapi(app: FastAPI) -> dict[str, Any]:
-    """FastAPI's OpenAPI document with every error response as a problem.
+    """FastAPI's OpenAPI document with every error response as a problem, and the security of
+    this deployment.
 
     FastAPI documents request validation errors as its own ``HTTPValidationError`` JSON; this
     API answers them as problems, so those entries are rewritten and the unused schemas dropped.
+
+    Security depends on the keys, and only on whether there are any: a keyed service requires
+    one of the schemes (``X-API-Key`` or ``Authorization: Bearer``); an open service (no keys)
+    adds the empty requirement ``{}`` to each operation's alternatives, which is how OpenAPI
+    says "no credentials needed", and documents no 401. The description's last paragraph
+    says which of the two the document is. The committed contract is the keyed one
+    (:mod:`service.api.openapi_export`).
     """
+    keyed = not app.state.cellplace.keyring.open
     schema = get_openapi(
         title=app.title,
         version=app.version,
         openapi_version=app.openapi_version,
-        description=app.description,
+        description=f"{app.description}\n{KEYED_NOTE if keyed else OPEN_NOTE}",
         routes=app.routes,
         tags=app.openapi_tags,
         license_info=app.license_info,
@@ -145,6 +170,12 @@ def build_openapi(app: FastAPI) -> dict[str, Any]:
                 responses["422"] = problem_422
     for unused in ("HTTPValidationError", "ValidationError"):
         components.pop(unused, None)
+    if not keyed:
+        for path_item in schema.get("paths", {}).values():
+            for operation in path_item.values():
+                if operation.get("security"):
+                    operation["security"].append({})
+                    operation.get("responses", {}).pop("401", None)
     return schema
 
 

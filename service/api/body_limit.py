@@ -11,6 +11,11 @@ service buffer gigabytes. This middleware answers 413 with a problem body:
 
 It is a plain ASGI callable rather than Starlette's ``BaseHTTPMiddleware``, which would read
 the body through its own stream and cannot stop a request part-way.
+
+The problem's ``detail`` advises what helps on the route that was refused (:func:`advice`): a
+job names large meshes by ``part.mesh_id`` after uploading them once with ``POST /v1/meshes``;
+a mesh upload is that upload already, so it is told the limit, the setting that raises it and
+how to make the file smaller.
 """
 
 from __future__ import annotations
@@ -20,6 +25,45 @@ import json
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from service.api.problems import PROBLEM_MEDIA_TYPE, problem_body, problem_type
+
+#: The setting that sets the limit (service.settings.Settings.max_body_bytes).
+LIMIT_SETTING = "CELLPLACE_MAX_BODY_BYTES"
+
+#: The routes whose bodies the advice is specific to.
+JOBS_PATH = "/v1/jobs"
+MESHES_PATH = "/v1/meshes"
+
+
+def route_path(scope: Scope) -> str:
+    """The request path without the prefix the app is mounted under (``root_path``), which
+    servers may or may not include in ``path``."""
+    path: str = scope.get("path", "")
+    root = scope.get("root_path", "")
+    if root and path.startswith(root) and path[len(root) : len(root) + 1] in ("", "/"):
+        return path[len(root) :]
+    return path
+
+
+def advice(method: str, path: str, limit: int) -> str:
+    """What a client refused with 413 on ``method path`` can do about it.
+
+    Args:
+        method: the request method.
+        path: the request path without ``root_path`` (:func:`route_path`).
+        limit: the limit in force, bytes.
+    """
+    raise_it = f"the service's {LIMIT_SETTING} setting raises it"
+    if method == "POST" and path == MESHES_PATH:
+        return (
+            f"a mesh upload is at most {limit} bytes ({raise_it}); the same mesh as binary STL "
+            "is several times smaller than as ASCII STL or OBJ"
+        )
+    if method == "POST" and path == JOBS_PATH:
+        return (
+            f"at most {limit} bytes are accepted ({LIMIT_SETTING}); upload large meshes once with "
+            f"POST {MESHES_PATH} and name them in the job by part.mesh_id"
+        )
+    return f"at most {limit} bytes are accepted ({raise_it})"
 
 
 class BodyTooLarge(Exception):
@@ -94,12 +138,11 @@ class BodyLimitMiddleware:
 
     async def _refuse(self, scope: Scope, send: Send, what: str) -> None:
         path = scope.get("root_path", "") + scope.get("path", "")
+        hint = advice(scope.get("method", ""), route_path(scope), self.max_body_bytes)
         body = problem_body(
             path,
             413,
-            f"request body too large: {what}; at most {self.max_body_bytes} bytes are accepted "
-            "(CELLPLACE_MAX_BODY_BYTES). Upload large meshes once with POST /v1/meshes and "
-            "refer to them by mesh_id",
+            f"request body too large: {what}; {hint}",
             type_=problem_type("body-too-large"),
             title="Request body too large",
             extensions={"max_body_bytes": self.max_body_bytes},
@@ -120,4 +163,4 @@ class BodyLimitMiddleware:
         await send({"type": "http.response.body", "body": payload})
 
 
-__all__ = ["BodyLimitMiddleware", "BodyTooLarge"]
+__all__ = ["LIMIT_SETTING", "BodyLimitMiddleware", "BodyTooLarge", "advice", "route_path"]

@@ -17,7 +17,11 @@ def _media_type(header: str) -> tuple[str, str]:
     return message.get_content_maintype(), message.get_content_subtype()
 
 
-def _is_json(header: str) -> bool:
+def is_json(header: str) -> bool:
+    """``header`` (a Content-Type) names JSON: ``application/json`` or ``application/*+json``,
+    the media types FastAPI decodes as JSON."""
+    if not header:
+        return False
     main, sub = _media_type(header)
     return main == "application" and (sub == "json" or sub.endswith("+json"))
 
@@ -44,8 +48,8 @@ def _requirement(name: str, accepts: Callable[[str], bool]) -> Callable[[Request
 
 
 #: Dependency: the body must be JSON (``application/json`` or ``application/*+json``).
-require_json = _requirement("application/json", _is_json)
+require_json = _requirement("application/json", is_json)
 #: Dependency: the body must be a multipart form (a file upload).
 require_multipart = _requirement("multipart/form-data", _is_multipart_form)
 
-__all__ = ["require_json", "require_multipart"]
+__all__ = ["is_json", "require_json", "require_multipart"]

@@ -3,9 +3,16 @@
     python -m service.api.openapi_export            # regenerate openapi/openapi.json
     python -m service.api.openapi_export --check    # exit 1 when the file is out of date
 
-The document does not depend on settings (keys, limits) or on data, so it is the same on every
-machine: JSON with sorted keys, indent 2, a final newline. tests/service/test_openapi_contract.py
-fails when the app and the file disagree.
+The committed contract describes the keyed deployment, a service with API keys
+(CELLPLACE_API_KEYS): every /v1 operation requires a key, as ``X-API-Key`` or as
+``Authorization: Bearer``. That is the deployment clients are written against; an open service
+(no keys, localhost only) serves its own variant at ``/openapi.json``, the same document with
+the key optional (an empty security requirement ``{}`` among the alternatives) and no 401
+answers (:func:`service.api.app.build_openapi`).
+
+Besides that one bit (keys or none), the document does not depend on settings (which keys,
+limits) or on data, so it is the same on every machine: JSON with sorted keys, indent 2, a
+final newline. tests/service/test_openapi_contract.py fails when the app and the file disagree.
 """
 
 from __future__ import annotations
@@ -20,19 +27,31 @@ from typing import Any
 OPENAPI_PATH = Path(__file__).resolve().parents[2] / "openapi" / "openapi.json"
 
 
-def openapi_document() -> dict[str, Any]:
+#: The key of the app the document is built from: any key gives the same document, and it
+#: appears nowhere in it.
+_EXPORT_KEY = "openapi-export-placeholder-key"
+
+
+def openapi_document(*, keyed: bool = True) -> dict[str, Any]:
     """The app's OpenAPI document, as plain JSON data.
 
     Built from an app over a store that is never opened (SQLite in memory, connected lazily):
     the document describes routes and models only.
+
+    Args:
+        keyed: the document of a service with API keys (the committed contract); False: that
+            of an open service.
     """
+    from pydantic import SecretStr
+
     from service.api.app import create_app
     from service.settings import Settings
     from service.store import Store
 
+    keys = [SecretStr(_EXPORT_KEY)] if keyed else []
     store = Store("sqlite://")
     try:
-        app = create_app(Settings(api_keys=[]), store)
+        app = create_app(Settings(api_keys=keys), store)
         document: dict[str, Any] = json.loads(json.dumps(app.openapi()))
     finally:
         store.close()

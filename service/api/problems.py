@@ -12,6 +12,12 @@ problems: our own :class:`ProblemError`, Starlette's HTTP errors (404 unknown ro
 method), request validation (422, reusing :func:`schemas.job.validation_errors` for job bodies so
 the API names fields exactly as ``cellplace solve`` does), an unreachable database (503) and, as
 the last resort, a bug (500, logged with its traceback, which never reaches the client).
+
+A JSON body that cannot be read as JSON is one kind of problem on every route, whatever part of
+the stack finds it: 422 ``validation-error`` with ``errors: [{"field": "", ...}]`` (the body as
+a whole) whose message says what is wrong: not UTF-8 (FastAPI's decoder fails and answers a
+bare 400, rewritten here; or :mod:`service.api.bodies` finds it), not JSON (FastAPI's
+``json_invalid``, or pydantic's), or no body at all.
 """
 
 from __future__ import annotations
@@ -157,9 +163,10 @@ def _instance(request: Request) -> str:
 # ------------------------------------------------------------------------------ OpenAPI
 
 _DESCRIPTIONS = {
-    400: "Bad request: a body that cannot be read as its Content-Type says (not UTF-8, a broken "
-    "multipart form) or a parameter the API did not issue (the problem names it).",
-    401: "Missing or wrong X-API-Key.",
+    400: "Bad request: a multipart form that cannot be read, or a parameter the API did not "
+    "issue (the problem names it).",
+    401: "Missing or wrong API key (`X-API-Key: <key>` or `Authorization: Bearer <key>`), or an "
+    "Authorization header that is not `Bearer <key>`; `errors` names the header.",
     404: "No such resource for this API key.",
     409: "Conflict with the current state (the problem says which).",
     413: "Request body over the limit (CELLPLACE_MAX_BODY_BYTES).",
@@ -201,6 +208,27 @@ def dotted_field(loc: Sequence[str | int]) -> str:
         else:
             text += f".{item}" if text else str(item)
     return text
+
+
+#: How a problem names the body of each model ("job", "robot"): its ``title`` is "Invalid <name>"
+#: whichever part of the stack found the error. Filled by :func:`name_body`.
+_BODY_NAMES: dict[type[BaseModel], str] = {Job: "job"}
+
+
+def name_body(model: type[BaseModel], what: str) -> None:
+    """Problems about a body of ``model`` call it ``what`` (``title``: "Invalid <what>")."""
+    _BODY_NAMES[model] = what
+
+
+def body_name(model: type[BaseModel] | None) -> str:
+    """What problems call a body of ``model``; "request" for one never named."""
+    return _BODY_NAMES.get(model, "request") if model is not None else "request"
+
+
+def invalid_body(message: str, *, what: str = "request") -> ProblemError:
+    """The 422 problem of a JSON body that cannot be read as a whole (not UTF-8, not JSON,
+    missing): field ``""``, the body, with ``message`` saying why."""
+    return invalid_input([{"field": "", "message": message}], what=what)
 
 
 _HTTP_METHODS = frozenset({"GET", "PUT", "POST", "DELETE", "OPTIONS", "HEAD", "PATCH", "TRACE"})
@@ -256,7 +284,11 @@ def _json_message(err: Mapping[str, Any]) -> str:
 
 
 def plain_message(err: Mapping[str, Any]) -> str:
+    """A pydantic error's message in our words (the same words for the same error on every
+    body: ``not valid JSON: ...``, ``required, but missing``, ``unknown field``)."""
     kind, msg = err.get("type", ""), str(err.get("msg", "invalid"))
+    if kind == "json_invalid":
+        return f"not valid JSON: {(err.get('ctx') or {}).get('error', msg)}"
     if kind == "missing":
         return "required, but missing"
     if kind == "extra_forbidden":
@@ -301,6 +333,13 @@ def _allowed_methods(request: Request) -> str:
     return ", ".join(sorted(methods))
 
 
+def _reads_json(request: Request) -> bool:
+    """The request's body is declared JSON (FastAPI decodes such bodies before any route code)."""
+    from service.api.media_types import is_json
+
+    return is_json(request.headers.get("content-type", ""))
+
+
 async def _on_http_error(request: Request, exc: Exception) -> Response:
     assert isinstance(exc, StarletteHTTPException)
     status = exc.status_code
@@ -313,6 +352,15 @@ async def _on_http_error(request: Request, exc: Exception) -> Response:
         allowed = _allowed_methods(request) or (exc.headers or {}).get("Allow", "")
         exc.headers = {**(exc.headers or {}), "Allow": allowed}
         detail = f"{request.method} is not allowed on {request.url.path}; allowed: {allowed}"
+    elif status == 400 and isinstance(exc.__cause__, UnicodeDecodeError) and _reads_json(request):
+        # FastAPI's JSON decoding failed on bytes that are not text: the same problem as the
+        # one service.api.bodies raises for a body FastAPI's decoder let through.
+        from service.api.bodies import json_text_error
+
+        raw = exc.__cause__.object
+        message = json_text_error(bytes(raw)) or f"not UTF-8 ({exc.__cause__.reason})"
+        what = body_name(_body_model(request))
+        return problem_response(request, invalid_body(message, what=what))
     elif status == 400 and detail == "There was an error parsing the body":
         detail = "the request body could not be read as the declared content type"
     headers = dict(exc.headers or {})
@@ -326,8 +374,7 @@ async def _on_validation_error(request: Request, exc: Exception) -> Response:
     assert isinstance(exc, RequestValidationError)
     model = _body_model(request)
     errors = request_field_errors(exc.errors(), model)
-    what = "job" if model is Job else "request"
-    return problem_response(request, invalid_input(errors, what=what))
+    return problem_response(request, invalid_input(errors, what=body_name(model)))
 
 
 async def _on_store_unavailable(request: Request, exc: Exception) -> Response:
@@ -375,9 +422,12 @@ __all__ = [
     "PROBLEM_MEDIA_TYPE",
     "ProblemError",
     "ProblemResponse",
+    "body_name",
     "dotted_field",
     "install_problem_handlers",
+    "invalid_body",
     "invalid_input",
+    "name_body",
     "plain_message",
     "problem_body",
     "problem_response",

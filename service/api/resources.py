@@ -383,6 +383,39 @@ class RobotList(BaseModel):
     items: list[RobotResource] = Field(description="Catalog arms (by id), then custom robots.")
 
 
+def _example_urdf() -> str:
+    """A URDF that loads: a six-axis arm with the UR5's link offsets (ROS-Industrial
+    ur_description), six revolute joints from ``base_link`` to ``tool0``, one capsule a link."""
+    # (joint, child link, origin xyz, origin rpy, axis, limit +-); each joint's parent is the
+    # child of the one before it.
+    joints = [
+        ("shoulder_pan", "shoulder_link", "0 0 0.089159", "0 0 0", "0 0 1", 6.2832),
+        ("shoulder_lift", "upper_arm_link", "0 0.13585 0", "0 1.5708 0", "0 1 0", 6.2832),
+        ("elbow", "forearm_link", "0 -0.1197 0.425", "0 0 0", "0 1 0", 3.1416),
+        ("wrist_1", "wrist_1_link", "0 0 0.39225", "0 1.5708 0", "0 1 0", 6.2832),
+        ("wrist_2", "wrist_2_link", "0 0.093 0", "0 0 0", "0 0 1", 6.2832),
+        ("wrist_3", "wrist_3_link", "0 0 0.09465", "0 0 0", "0 1 0", 6.2832),
+    ]
+    capsule = "<collision><geometry><cylinder radius='0.05' length='0.1'/></geometry></collision>"
+    lines = ["<robot name='cell3_arm'>", "  <link name='base_link'/>"]
+    parent = "base_link"
+    for name, child, xyz, rpy, axis, limit in joints:
+        lines.append(f"  <link name='{child}'>{capsule}</link>")
+        lines.append(
+            f"  <joint name='{name}' type='revolute'><parent link='{parent}'/>"
+            f"<child link='{child}'/><origin xyz='{xyz}' rpy='{rpy}'/><axis xyz='{axis}'/>"
+            f"<limit lower='{-limit}' upper='{limit}' effort='150' velocity='3.15'/></joint>"
+        )
+        parent = child
+    lines.append("  <link name='tool0'/>")
+    lines.append(
+        f"  <joint name='flange' type='fixed'><parent link='{parent}'/>"
+        "<child link='tool0'/><origin xyz='0 0.0823 0' rpy='0 0 1.5708'/></joint>"
+    )
+    lines.append("</robot>")
+    return "\n".join(lines) + "\n"
+
+
 class CustomRobotIn(BaseModel):
     """A custom robot from a URDF document, validated by loading it as the engine will."""
 
@@ -393,7 +426,7 @@ class CustomRobotIn(BaseModel):
                 {
                     "id": "cell3_arm",
                     "name": "Cell 3 arm",
-                    "urdf": "<robot name='cell3_arm'>...</robot>",
+                    "urdf": _example_urdf(),
                     "base_link": "base_link",
                     "tip_link": "tool0",
                 }

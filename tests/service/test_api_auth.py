@@ -1,4 +1,6 @@
-"""API keys over HTTP: the open mode, 401 problems, and tenants that cannot see each other."""
+"""API keys over HTTP: the open mode, the two headers (X-API-Key, Authorization: Bearer), 401
+problems, tenants that cannot see each other, and the security each mode's OpenAPI document
+declares."""
 
 from __future__ import annotations
 
@@ -14,7 +16,7 @@ from pydantic import SecretStr
 from engine.mesh import box_mesh
 from schemas.job import EXAMPLE_JOB
 from service.api.app import create_app
-from service.api.auth import KeyRing, tenant_of_key
+from service.api.auth import CHALLENGE, KeyRing, tenant_of_key
 from service.settings import Settings
 from service.store import Store
 
@@ -45,6 +47,21 @@ def stl() -> bytes:
 
 def as_key(key: str) -> dict[str, str]:
     return {"X-API-Key": key}
+
+
+def as_bearer(key: str) -> dict[str, str]:
+    return {"Authorization": f"Bearer {key}"}
+
+
+def assert_401(response: Any, field: str) -> dict[str, Any]:
+    """A 401 problem with both challenges, naming ``field`` (the header at fault)."""
+    assert response.status_code == 401, response.text
+    assert response.headers["content-type"].startswith("application/problem+json")
+    assert response.headers["www-authenticate"] == CHALLENGE
+    problem: dict[str, Any] = response.json()
+    assert problem["type"].endswith("/unauthorized") and problem["status"] == 401
+    assert [e["field"] for e in problem["errors"]] == [field], problem
+    return problem
 
 
 def test_tenant_of_a_key_is_t_and_16_hex_of_its_sha256() -> None:
@@ -88,11 +105,120 @@ def test_missing_or_wrong_key_is_a_401_problem(
     headers = {} if key is None else as_key(key)
     body: Any = EXAMPLE_JOB if method == "POST" and path == "/v1/jobs" else None
     response = client.request(method, path, headers=headers, json=body)
-    assert response.status_code == 401, response.text
-    assert response.headers["content-type"].startswith("application/problem+json")
-    assert response.headers["www-authenticate"] == 'ApiKey header="X-API-Key"'
-    problem = response.json()
-    assert problem["type"].endswith("/unauthorized") and "X-API-Key" in problem["detail"]
+    problem = assert_401(response, "X-API-Key")
+    assert "X-API-Key" in problem["detail"]
+    if not key:  # missing: the problem offers both ways to send it
+        assert "Authorization: Bearer <key>" in problem["detail"]
+
+
+def test_a_bearer_token_is_the_same_key_and_the_same_tenant(
+    client: TestClient, store: Store
+) -> None:
+    created = client.post("/v1/jobs", json=EXAMPLE_JOB, headers=as_bearer(KEY_A))
+    assert created.status_code == 202, created.text
+    job = created.json()
+    assert store.get_job(tenant_of_key(KEY_A), job["id"]) is not None
+    # The other header, and the scheme in any case (RFC 9110 sec. 11.1), reach the same tenant.
+    assert client.get(f"/v1/jobs/{job['id']}", headers=as_key(KEY_A)).status_code == 200
+    lower = {"Authorization": f"bearer {KEY_A}"}
+    assert client.get(f"/v1/jobs/{job['id']}", headers=lower).status_code == 200
+    assert client.get(f"/v1/jobs/{job['id']}", headers=as_bearer(KEY_B)).status_code == 404
+    # Both headers with the same key are one key.
+    both = {**as_key(KEY_A), **as_bearer(KEY_A)}
+    assert client.get(f"/v1/jobs/{job['id']}", headers=both).status_code == 200
+
+
+@pytest.mark.parametrize("token", ["wrong-key", KEY_A[:-1], KEY_A + "x"])
+def test_a_wrong_bearer_token_is_a_401_naming_authorization(client: TestClient, token: str) -> None:
+    problem = assert_401(client.get("/v1/robots", headers=as_bearer(token)), "Authorization")
+    assert problem["detail"] == "the Authorization header does not hold a valid API key"
+
+
+@pytest.mark.parametrize(
+    ("authorization", "found"),
+    [
+        ("Basic dXNlcjpzZWNyZXQ=", "got the scheme 'Basic'"),
+        ("Token " + KEY_A, "got the scheme 'Token'"),
+        (KEY_A, "got a value without an auth scheme"),
+        ("Bearer", "got 'Bearer' with no key"),
+        ("Bearer   ", "got 'Bearer' with no key"),
+        (f"Bearer {KEY_A} extra", "the key after 'Bearer' has spaces in it"),
+        ("", "got an empty header"),
+        ("{not a scheme}", "got no auth scheme"),
+    ],
+)
+def test_a_malformed_authorization_header_is_a_401_that_says_what_is_expected(
+    client: TestClient, authorization: str, found: str
+) -> None:
+    response = client.get("/v1/robots", headers={"Authorization": authorization})
+    problem = assert_401(response, "Authorization")
+    message = problem["errors"][0]["message"]
+    assert message == f"expected `Authorization: Bearer <API key>`; {found}"
+    assert problem["detail"].startswith("the Authorization header is malformed: " + message)
+    assert "X-API-Key: <API key>" in problem["detail"]
+    # Credentials are never echoed.
+    assert "dXNlcjpzZWNyZXQ=" not in response.text and KEY_A not in response.text
+
+
+def test_a_key_in_x_api_key_leaves_another_scheme_of_authorization_alone(
+    client: TestClient,
+) -> None:
+    """A proxy's own `Authorization: Basic ...` does not stop a client that sends X-API-Key;
+    a Bearer token beside it is ours, and must be the same key."""
+    basic = {**as_key(KEY_A), "Authorization": "Basic dXNlcjpzZWNyZXQ="}
+    assert client.get("/v1/robots", headers=basic).status_code == 200
+    malformed = {**as_key(KEY_A), "Authorization": "Bearer"}
+    assert_401(client.get("/v1/robots", headers=malformed), "Authorization")
+    other = {**as_key(KEY_A), **as_bearer(KEY_B)}
+    problem = assert_401(client.get("/v1/robots", headers=other), "Authorization")
+    assert "hold different keys" in problem["detail"]
+    wrong_key = {**as_key("wrong-key"), **as_bearer("wrong-key")}
+    assert_401(client.get("/v1/robots", headers=wrong_key), "X-API-Key")
+
+
+def test_an_open_service_reads_neither_header(store: Store) -> None:
+    with TestClient(create_app(Settings(api_keys=[]), store)) as open_client:
+        for headers in (
+            as_bearer("anything"),
+            {"Authorization": "Basic dXNlcjpzZWNyZXQ="},
+            {"Authorization": "Bearer"},
+            {**as_key("a"), **as_bearer("b")},
+        ):
+            assert open_client.get("/v1/robots", headers=headers).status_code == 200, headers
+
+
+def test_the_openapi_document_of_each_mode_declares_its_security(
+    client: TestClient, store: Store
+) -> None:
+    """Keyed: a key is required, in either header (two alternatives), 401 documented. Open: the
+    empty requirement `{}` among the alternatives makes it optional, and no 401 is documented."""
+    keyed = client.get("/openapi.json").json()
+    with TestClient(create_app(Settings(api_keys=[]), store)) as open_client:
+        opened = open_client.get("/openapi.json").json()
+    schemes = keyed["components"]["securitySchemes"]
+    assert schemes["ApiKeyAuth"] | {"description": ""} == {
+        "type": "apiKey",
+        "in": "header",
+        "name": "X-API-Key",
+        "description": "",
+    }
+    assert schemes["BearerAuth"]["type"] == "http" and schemes["BearerAuth"]["scheme"] == "bearer"
+    assert opened["components"]["securitySchemes"] == schemes
+    operations = 0
+    for path, item in keyed["paths"].items():
+        for method, operation in item.items():
+            other = opened["paths"][path][method]
+            if not path.startswith("/v1/"):
+                assert "security" not in operation and "security" not in other, (method, path)
+                continue
+            operations += 1
+            assert operation["security"] == [{"ApiKeyAuth": []}, {"BearerAuth": []}]
+            assert "401" in operation["responses"], (method, path)
+            assert other["security"] == [{"ApiKeyAuth": []}, {"BearerAuth": []}, {}]
+            assert "401" not in other["responses"], (method, path)
+    assert operations == 11
+    assert "describes a service with API keys" in keyed["info"]["description"]
+    assert "runs open (no API keys)" in opened["info"]["description"]
 
 
 def test_operations_endpoints_need_no_key(client: TestClient) -> None:

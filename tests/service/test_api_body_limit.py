@@ -14,7 +14,7 @@ from fastapi.testclient import TestClient
 from starlette.types import Message, Receive, Scope, Send
 
 from service.api.app import create_app
-from service.api.body_limit import BodyLimitMiddleware
+from service.api.body_limit import BodyLimitMiddleware, advice, route_path
 from service.settings import Settings
 from service.store import Store
 
@@ -35,9 +35,15 @@ async def read_everything(scope: Scope, receive: Receive, send: Send) -> None:
 
 
 def run(
-    chunks: list[bytes], headers: list[tuple[bytes, bytes]] | None = None
+    chunks: list[bytes],
+    headers: list[tuple[bytes, bytes]] | None = None,
+    *,
+    method: str = "POST",
+    path: str = "/v1/jobs",
+    root_path: str = "",
 ) -> tuple[list[Message], int]:
-    """Send ``chunks`` through the middleware; (messages sent back, chunks it asked for)."""
+    """Send ``chunks`` through the middleware as ``method path``; (messages sent back, chunks
+    it asked for)."""
     asked = 0
     sent: list[Message] = []
 
@@ -50,7 +56,13 @@ def run(
     async def send(message: Message) -> None:
         sent.append(message)
 
-    scope: Scope = {"type": "http", "method": "POST", "path": "/v1/jobs", "headers": headers or []}
+    scope: Scope = {
+        "type": "http",
+        "method": method,
+        "path": path,
+        "root_path": root_path,
+        "headers": headers or [],
+    }
     asyncio.run(BodyLimitMiddleware(read_everything, LIMIT)(scope, receive, send))
     return sent, asked
 
@@ -82,6 +94,54 @@ def test_declared_content_length_over_the_limit_is_refused_before_reading() -> N
 def test_a_content_length_that_lies_is_caught_while_streaming() -> None:
     sent, asked = run([b"x" * 60] * 3, headers=[(b"content-length", b"50")])
     assert asked == 2 and problem_of(sent)["status"] == 413
+
+
+MESH_ADVICE = (
+    "upload large meshes once with POST /v1/meshes and name them in the job by part.mesh_id"
+)
+
+
+def test_a_job_too_large_is_told_to_upload_its_meshes_and_name_them() -> None:
+    detail = problem_of(run([b"x" * 200])[0])["detail"]
+    assert detail == (
+        f"request body too large: more than {LIMIT} bytes arrived; at most {LIMIT} bytes are "
+        f"accepted (CELLPLACE_MAX_BODY_BYTES); {MESH_ADVICE}"
+    )
+
+
+@pytest.mark.parametrize(
+    ("path", "root_path"),
+    [("/v1/meshes", ""), ("/api/v1/meshes", "/api"), ("/v1/meshes", "/api")],
+)
+def test_a_mesh_upload_too_large_is_told_the_limit_and_the_setting_not_to_upload_it(
+    path: str, root_path: str
+) -> None:
+    """The advice for a job ("upload it with POST /v1/meshes") is no advice for that upload;
+    with or without the mount prefix in ``path`` (servers differ)."""
+    sent, _ = run([b"x" * 200], [(b"content-length", b"200")], path=path, root_path=root_path)
+    detail = problem_of(sent)["detail"]
+    assert detail.startswith(
+        f"request body too large: Content-Length is 200 bytes; a mesh upload is at most {LIMIT} "
+        "bytes (the service's CELLPLACE_MAX_BODY_BYTES setting raises it)"
+    )
+    assert "POST /v1/meshes" not in detail and "mesh_id" not in detail
+
+
+def test_other_routes_are_told_the_limit_and_the_setting() -> None:
+    for method, path in [("POST", "/v1/robots"), ("GET", "/v1/meshes"), ("PUT", "/v1/jobs")]:
+        detail = problem_of(run([b"x" * 200], method=method, path=path)[0])["detail"]
+        assert detail.endswith(
+            f"at most {LIMIT} bytes are accepted (the service's CELLPLACE_MAX_BODY_BYTES setting "
+            "raises it)"
+        ), (method, path)
+    assert advice("POST", "/v1/jobs/job_1/cancel", 5).startswith("at most 5 bytes")
+
+
+def test_route_path_drops_the_mount_prefix_only_at_a_segment_boundary() -> None:
+    assert route_path({"path": "/api/v1/jobs", "root_path": "/api"}) == "/v1/jobs"
+    assert route_path({"path": "/v1/jobs", "root_path": "/api"}) == "/v1/jobs"
+    assert route_path({"path": "/apiv1/jobs", "root_path": "/api"}) == "/apiv1/jobs"
+    assert route_path({"path": "/v1/jobs"}) == "/v1/jobs"
 
 
 def test_bodies_up_to_the_limit_pass_untouched() -> None:
@@ -140,6 +200,7 @@ def test_chunked_job_over_the_limit_is_413_and_not_read_to_the_end(store: Store)
     assert response.status_code == 413
     assert response.headers["content-type"].startswith("application/problem+json")
     assert response.json()["max_body_bytes"] == 4096
+    assert MESH_ADVICE in response.json()["detail"]
     assert produced < 10  # the client's stream was not drained
     assert store.list_jobs("public").items == []
 
@@ -147,7 +208,9 @@ def test_chunked_job_over_the_limit_is_413_and_not_read_to_the_end(store: Store)
 def test_mesh_upload_over_the_limit_is_413(client: TestClient) -> None:
     response = client.post("/v1/meshes", files={"file": ("big.stl", b"\0" * 10_000)})
     assert response.status_code == 413
-    assert "POST /v1/meshes" in response.json()["detail"]
+    detail = response.json()["detail"]
+    assert "a mesh upload is at most 4096 bytes" in detail and "CELLPLACE_MAX_BODY_BYTES" in detail
+    assert "POST /v1/meshes" not in detail
 
 
 def test_requests_under_the_limit_work(client: TestClient) -> None:

@@ -1,7 +1,10 @@
 """The committed OpenAPI contract (openapi/openapi.json): it matches the app, and the app keeps it.
 
 * Drift: the app's document equals the committed file (regenerate with
-  ``python -m service.api.openapi_export``).
+  ``python -m service.api.openapi_export``). The committed file is the document of a service
+  with API keys; an open service's variant is tested in test_api_auth.py.
+* Every request-body example of the document is accepted by its operation (2xx): an example
+  is what a client copies first.
 * Schemathesis 4 runs against the app (ASGI, a real SQLite store, two API keys) from the
   *committed* document, one test per operation, with every default check: server errors,
   status codes, content types, response headers and bodies against their schemas, negative data
@@ -133,7 +136,57 @@ def test_every_error_response_is_a_problem() -> None:
                         status,
                     )
             if path.startswith("/v1/"):
-                assert op["security"] == [{"ApiKeyAuth": []}], (method, path)
+                assert op["security"] == [{"ApiKeyAuth": []}, {"BearerAuth": []}], (method, path)
+
+
+def request_body_examples(document: dict[str, Any]) -> list[tuple[str, str, str, str, Any]]:
+    """Every example of a request body in ``document``: (operationId, method, path, where,
+    value). Named examples and ``example`` of the media type, and ``examples`` / ``example`` of
+    the body's schema (a ``$ref`` resolved)."""
+    schemas = document["components"]["schemas"]
+    found: list[tuple[str, str, str, str, Any]] = []
+    for path, item in document["paths"].items():
+        for method, operation in item.items():
+            content = operation.get("requestBody", {}).get("content", {})
+            for media_type, entry in content.items():
+                schema = entry.get("schema", {})
+                if "$ref" in schema:
+                    schema = schemas[schema["$ref"].rsplit("/", 1)[-1]]
+                values = [
+                    (f"examples.{k}", v["value"]) for k, v in entry.get("examples", {}).items()
+                ]
+                values += [("example", entry["example"])] if "example" in entry else []
+                values += [
+                    (f"schema examples[{i}]", v) for i, v in enumerate(schema.get("examples", []))
+                ]
+                values += [("schema example", schema["example"])] if "example" in schema else []
+                for where, value in values:
+                    assert media_type == "application/json", (path, media_type, where)
+                    found.append((operation["operationId"], method.upper(), path, where, value))
+    return found
+
+
+@pytest.mark.slow
+def test_every_request_body_example_is_accepted(tmp_path: Path) -> None:
+    """Each example posted as it stands, with a key, to an app over an empty store: 2xx.
+
+    Slow: the robot example's URDF is parsed in the app's document sandbox, whose first child
+    process takes most of this test's ~6 s to start."""
+    examples = request_body_examples(COMMITTED)
+    assert {operation_id for operation_id, *_ in examples} == {"createJob", "createRobot"}
+    store = Store(f"sqlite:///{tmp_path / 'cellplace.db'}")
+    store.migrate()
+    app = create_app(Settings(api_keys=[SecretStr(KEY)]), store)
+    try:
+        with TestClient(app, headers={"X-API-Key": KEY}, raise_server_exceptions=False) as client:
+            for operation_id, method, path, where, value in examples:
+                assert "{" not in path, (operation_id, "path parameters: fill them in here")
+                response = client.request(method, path, json=value)
+                assert 200 <= response.status_code < 300, (
+                    f"{operation_id} {where}: {response.status_code} {response.text}"
+                )
+    finally:
+        store.close()
 
 
 # ---------------------------------------------------------------------------- schemathesis
