@@ -3,7 +3,8 @@ submit jobs to it.
 
 - ``cellplace solve JOB.json``: solve in this process, write DIR/result.json.
 - ``cellplace robots``: the robot catalog.
-- ``cellplace serve``: the HTTP API and local worker processes (:mod:`service.supervisor`).
+- ``cellplace serve``: the HTTP API processes and local worker processes, supervised
+  (:mod:`service.supervisor`).
 - ``cellplace submit JOB.json [--wait]``: send a job to a running service, follow it, write
   DIR/result.json.
 - ``cellplace demo [JOB.json]``: start the service (as ``serve`` would, on a free local port),
@@ -135,6 +136,10 @@ def _robots(args: argparse.Namespace) -> int:
 
 # ------------------------------------------------------------------------------------ serve
 
+#: Connections the listening socket holds while no API process accepts them (at start, or
+#: while one restarts).
+LISTEN_BACKLOG = 2048
+
 #: Host names that reach only this machine (an open service may bind to these alone).
 LOOPBACK_NAMES = ("localhost", "localhost.localdomain", "ip6-localhost")
 
@@ -177,24 +182,6 @@ def _url_of(sock: Any) -> str:
     return f"http://[{host}]:{port}" if sock.family == socket.AF_INET6 else f"http://{host}:{port}"
 
 
-def _settle_heap() -> None:
-    """Load what the API's first job admission needs, then freeze the heap for the GC.
-
-    The engine's imports (numpy, scipy, pinocchio, coal, the catalog) leave ~100 000 objects
-    that every full collection would scan again: measured 48 ms per gen-2 collection, which
-    showed as the p99 of status polls. Frozen objects are never scanned; new garbage still is.
-    Admitting one example job here also keeps the first client's POST from paying the imports.
-    """
-    import gc
-
-    from engine.problem import build_problem
-    from schemas.job import EXAMPLE_JOB, parse_job
-
-    build_problem(parse_job(EXAMPLE_JOB))
-    gc.collect()
-    gc.freeze()
-
-
 def _open_store(settings: Settings) -> Store | None:
     """The migrated store of ``settings``, or None after saying on stderr why it cannot open."""
     from sqlalchemy.engine import make_url
@@ -211,7 +198,7 @@ def _open_store(settings: Settings) -> Store | None:
     try:
         if settings.database_url is None:
             settings.data_dir.mkdir(parents=True, exist_ok=True)
-        store = Store(url)
+        store = Store(url, timeout_s=settings.database_timeout_s)
         store.migrate()
     except (ValueError, OSError, SQLAlchemyError) as exc:
         reason = str(getattr(exc, "orig", None) or exc).strip().splitlines()[0]
@@ -222,8 +209,8 @@ def _open_store(settings: Settings) -> Store | None:
 
 def _serve(args: argparse.Namespace) -> int:
     import signal
+    import threading
 
-    import uvicorn
     from pydantic import ValidationError
     from sqlalchemy.engine import make_url
 
@@ -234,6 +221,7 @@ def _serve(args: argparse.Namespace) -> int:
         "host": args.host,
         "port": args.port,
         "workers": args.workers,
+        "api_processes": args.api_processes,
         "data_dir": args.data_dir,
     }
     try:
@@ -268,6 +256,9 @@ def _serve(args: argparse.Namespace) -> int:
         return EXIT_FAILURE
     try:
         sock = _bind(settings.host, settings.port)
+        # Listening from here on: while an API process starts or restarts, connections wait
+        # in the backlog instead of being refused.
+        sock.listen(LISTEN_BACKLOG)
     except OSError as exc:
         store.close()
         print(
@@ -276,51 +267,40 @@ def _serve(args: argparse.Namespace) -> int:
         )
         return EXIT_FAILURE
 
-    # Until uvicorn takes over the signals (and after it hands them back), SIGTERM / SIGINT
-    # only mark the wish to stop; uvicorn re-raises the one it caught after its shutdown, which
-    # lands here instead of killing the process before the workers are stopped.
-    stop_requested: list[int] = []
-    server: uvicorn.Server | None = None
+    # SIGTERM / SIGINT only mark the wish to stop; the main thread then stops the children in
+    # order (API processes finish their requests, workers their jobs or give them back).
+    stop_requested = threading.Event()
 
     def on_signal(signum: int, frame: Any) -> None:
-        stop_requested.append(signum)
-        if server is not None:
-            server.should_exit = True
+        stop_requested.set()
 
     previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
     url = settings.store_url()
-    supervisor: Supervisor | None = None
+    supervisor = Supervisor(
+        settings,
+        settings.workers,
+        api_socket=sock,
+        api_processes=settings.api_processes,
+        store=store,
+    )
     try:
-        from service.api.app import create_app
-
-        supervisor = Supervisor(settings, settings.workers, store=store)
         supervisor.start()
-        app = create_app(
-            settings, store, workers_alive=supervisor.alive_count if settings.workers else None
-        )
-        config = uvicorn.Config(
-            app,
-            log_level=settings.log_level,
-            timeout_graceful_shutdown=10,
-        )
-        server = uvicorn.Server(config)
-        _settle_heap()
         print(
-            f"cellplace: serving on {_url_of(sock)} with {settings.workers} worker process(es); "
-            f"store {make_url(url).render_as_string(hide_password=True)}",
+            f"cellplace: serving on {_url_of(sock)} with {settings.api_processes} API "
+            f"process(es) and {settings.workers} worker process(es); store "
+            f"{make_url(url).render_as_string(hide_password=True)}",
             flush=True,
         )
-        if not stop_requested:
-            server.run(sockets=[sock])
+        while not stop_requested.wait(0.5):
+            pass
     finally:
-        if supervisor is not None:
-            supervisor.stop()
+        supervisor.stop()
         sock.close()
         store.close()
         for sig, handler in previous.items():
             signal.signal(sig, handler)
     print("cellplace: stopped", file=sys.stderr, flush=True)
-    return EXIT_FEASIBLE if server is None or server.started or stop_requested else EXIT_FAILURE
+    return EXIT_FEASIBLE
 
 
 # ----------------------------------------------------------------------------------- submit
@@ -588,6 +568,12 @@ def build_parser() -> argparse.ArgumentParser:
         type=int,
         default=None,
         help="worker processes (default: cores - 1, at least 1; 0: API only)",
+    )
+    sv.add_argument(
+        "--api-processes",
+        type=int,
+        default=None,
+        help="API processes serving the port (default 1; more use more cores for polls)",
     )
     sv.add_argument("--data-dir", default=None, help="directory of the SQLite store and logs")
     sv.add_argument(

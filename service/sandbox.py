@@ -8,8 +8,8 @@ API process, so the API hands these parses to a small pool of child processes
 
 - each child runs with an address-space limit (``RLIMIT_AS``: what it uses once its imports are
   done plus ``memory_mb``), a CPU-time limit per task (``RLIMIT_CPU``, raised before each task;
-  SIGXCPU ends the child), no core dumps, and dies with its parent (``PR_SET_PDEATHSIG``, and
-  end-of-file on its request pipe);
+  SIGXCPU ends the child), no core dumps, and dies with its parent (end-of-file on its request
+  pipe, and :func:`service.parent_watch.follow_parent`);
 - the parent enforces the wall-clock limit (``wall_s``) and kills a child that passes it;
 - a child that dies, runs out of time or answers garbage is replaced; the request gets a
   :class:`SandboxFailure` that says what happened (the API turns it into a 422 problem naming
@@ -26,14 +26,13 @@ a mesh travels as it is, not as base64. Answers are JSON only (never pickle: the
 unpickle what a child that parsed hostile input says). What the tasks do is
 :mod:`service.documents`; a test may name another module of tasks.
 
-Linux only (``/proc``, ``prctl``), as is the service.
+Linux only (``/proc``, rlimits), as is the service.
 """
 
 from __future__ import annotations
 
 import argparse
 import contextlib
-import ctypes
 import json
 import logging
 import os
@@ -64,7 +63,6 @@ START_TIMEOUT_S = 60.0
 #: address-space budget, no oversubscription of the cores the workers use).
 CHILD_ENV = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
 
-_PR_SET_PDEATHSIG = 1
 _HEADER = struct.Struct(">I")
 _BLOB_HEADER = struct.Struct(">Q")
 
@@ -331,11 +329,12 @@ class DocumentSandbox:
         self._finalizer = weakref.finalize(self, _kill_all, self._children)
 
     # -- public ---------------------------------------------------------------------------
-    def start(self) -> None:
-        """Start the children in a background thread (the first requests then find them ready)."""
+    def start(self, count: int = 1) -> None:
+        """Start ``count`` children in a background thread (the first requests then find one
+        ready; a child is ~250 MB, so the rest start when a burst needs them)."""
 
         def warm() -> None:
-            for index in range(self.limits.processes):
+            for index in range(min(count, self.limits.processes)):
                 try:
                     slot = self._take(timeout_s=START_TIMEOUT_S, index=index)
                 except SandboxFailure:  # closed meanwhile
@@ -481,15 +480,6 @@ class DocumentSandbox:
 # ----------------------------------------------------------------------------- the child
 
 
-def _die_with_parent(parent_pid: int) -> None:
-    """SIGKILL this process when its parent dies (Linux prctl); if it is already gone, exit."""
-    with contextlib.suppress(OSError, AttributeError):
-        libc = ctypes.CDLL(None, use_errno=True)
-        libc.prctl(_PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)
-    if os.getppid() != parent_pid:
-        os._exit(0)
-
-
 def _vm_size_bytes() -> int:
     with open("/proc/self/status", "rb") as status:
         for line in status:
@@ -517,7 +507,9 @@ def child_main(argv: list[str] | None = None) -> int:
     parser.add_argument("--memory-mb", type=int, required=True)
     args = parser.parse_args(argv)
 
-    _die_with_parent(args.parent_pid)
+    from service.parent_watch import follow_parent
+
+    follow_parent(args.parent_pid, grace_s=0.0)
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # a Ctrl-C is the supervisor's to handle
     resource.setrlimit(resource.RLIMIT_CORE, (0, 0))
     stdin = sys.stdin.buffer

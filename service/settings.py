@@ -42,6 +42,12 @@ class Settings(BaseSettings):
             "default: sqlite:///<data_dir>/cellplace.db."
         ),
     )
+    database_timeout_s: float = Field(
+        default=5.0,
+        gt=0,
+        description="Longest wait for the database: connecting, a pooled connection, one "
+        "statement's round trip (beyond it a request answers 503; /readyz answers in 2 s).",
+    )
     host: str = Field(default="127.0.0.1", description="Address the API binds to.")
     port: int = Field(default=8000, ge=0, le=65535, description="TCP port of the API.")
     workers: int = Field(
@@ -49,6 +55,13 @@ class Settings(BaseSettings):
         ge=0,
         le=256,
         description="Local worker processes started by `cellplace serve` (default: cores - 1, >= 1).",
+    )
+    api_processes: int = Field(
+        default=1,
+        ge=1,
+        le=64,
+        description="API processes started by `cellplace serve`, all serving the one port (more "
+        "use more cores for status polls; each has its own document sandbox).",
     )
     api_keys: Annotated[list[SecretStr], NoDecode] = Field(
         default_factory=list,

@@ -1,20 +1,32 @@
-"""The supervisor: starts the local worker processes next to the API, watches and restarts them.
+"""The supervisor: ``cellplace serve``'s main process starts, watches and restarts the others.
 
-``cellplace serve`` runs the API (uvicorn) in its main process and N workers as child processes
-(``python -m service.worker``), so a worker that crashes, leaks or hangs in a solve cannot take
-the API with it. The supervisor, a thread of the main process:
+``cellplace serve`` is a small process that runs no request and no solve itself. It binds the
+listening socket and starts:
 
-- starts each worker in its own session (a Ctrl-C in the terminal reaches the supervisor only,
-  which then stops the workers in order) with the service settings in its environment, and a
-  pipe on which the worker says which job (and lease token) it runs;
-- restarts a worker that died, after a backoff that doubles with each quick death (a worker
-  that cannot even start does not spin); the job a dead worker held is claimed again once its
-  lease runs out (``Store.claim_next``), which is what makes ``kill -9`` safe;
+- ``api_processes`` API processes (``python -m service.api.server``), each serving the app on
+  the inherited socket (the kernel spreads connections over them), each with its own document
+  sandbox (:mod:`service.sandbox`);
+- ``workers`` worker processes (``python -m service.worker``), each with a pipe on which it says
+  which job (and lease token) it runs.
+
+So a crash anywhere (a parser, a solve, a request) takes one process, never the service. The
+supervisor's watch thread:
+
+- restarts a process that died, after a backoff that doubles with each quick death (one that
+  cannot even start does not spin); while an API process restarts, the others serve, and the
+  socket's backlog holds new connections;
+- puts the job a dead worker held back in the queue at once (``Store.abandon``; otherwise it
+  would show "running" with frozen progress until its lease ran out);
 - enforces the hard time limit: a worker whose job runs past ``job_time_limit_s`` plus a grace
   period (the engine keeps to its own budget between iterations; this catches one that does
   not) is killed and the job is failed with a ``time-limit-exceeded`` problem;
-- on :meth:`Supervisor.stop` sends SIGTERM (each worker finishes its job, or gives it up after
-  ``drain_s``), then SIGKILL to whatever is still running.
+- publishes the count of live workers to the API processes (for ``/readyz``) in a shared page.
+
+Every child starts in its own session (a Ctrl-C in the terminal reaches the supervisor only,
+which then stops them in order) and follows its parent (:mod:`service.parent_watch`): if the
+supervisor is killed outright, API processes stop serving and workers give their jobs back to
+the queue and exit. :meth:`Supervisor.stop` sends SIGTERM (API processes finish their requests,
+workers finish their job or give it up after ``drain_s``), then SIGKILL to whatever still runs.
 """
 
 from __future__ import annotations
@@ -23,6 +35,7 @@ import json
 import logging
 import os
 import signal
+import socket
 import subprocess
 import sys
 import threading
@@ -31,6 +44,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import IO, Any, Self
 
+from service.api.server import WorkerCount
 from service.settings import Settings
 from service.store.store import Store
 from service.worker import DEFAULT_DRAIN_S, time_limit_problem
@@ -51,10 +65,12 @@ TIME_LIMIT_GRACE_S = 30.0
 KILL_WAIT_S = 5.0
 
 
-def worker_environment(settings: Settings, base: Mapping[str, str] | None = None) -> dict[str, str]:
-    """The environment of a worker process: ``base`` (default: ours) with every setting spelled
-    as its CELLPLACE_* variable, so flags given to ``cellplace serve`` reach the workers too.
-    API keys are left out: workers never see a request."""
+def worker_environment(
+    settings: Settings, base: Mapping[str, str] | None = None, *, with_keys: bool = False
+) -> dict[str, str]:
+    """The environment of a child process: ``base`` (default: ours) with every setting spelled
+    as its CELLPLACE_* variable, so flags given to ``cellplace serve`` reach the children too.
+    API keys only with ``with_keys`` (API processes): workers never see a request."""
     env = dict(os.environ if base is None else base)
     for name, value in settings.model_dump(mode="json", exclude={"api_keys"}).items():
         var = f"CELLPLACE_{name.upper()}"
@@ -63,13 +79,16 @@ def worker_environment(settings: Settings, base: Mapping[str, str] | None = None
         else:
             env[var] = str(value)
     env.pop("CELLPLACE_API_KEYS", None)
+    if with_keys and settings.api_keys:
+        env["CELLPLACE_API_KEYS"] = ",".join(k.get_secret_value() for k in settings.api_keys)
     return env
 
 
 @dataclass
-class WorkerSlot:
-    """One place for a worker process: the process now in it and what it is doing."""
+class ProcessSlot:
+    """One place for a child process (an API process or a worker) and what it is doing."""
 
+    kind: str  # "api" or "worker"
     index: int
     process: subprocess.Popen[bytes] | None = None
     started_at: float = 0.0
@@ -90,19 +109,31 @@ class WorkerSlot:
     def pid(self) -> int | None:
         return None if self.process is None else self.process.pid
 
+    @property
+    def name(self) -> str:
+        return f"{'API process' if self.kind == 'api' else 'worker'} {self.index}"
+
+
+#: The name the worker tests and older callers know the slot by.
+WorkerSlot = ProcessSlot
+
 
 class Supervisor:
-    """Runs ``count`` worker processes on the store of ``settings`` (see the module docstring).
+    """Runs ``count`` workers and ``api_processes`` API processes (see the module docstring).
 
     Args:
-        settings: the service settings (passed to the workers through their environment).
-        count: number of worker processes (0: none, an API-only process).
-        store: used to fail a job whose worker was killed for the time limit; without it
-            the job is claimed again after its lease and failed by the attempts rule.
+        settings: the service settings (passed to the children through their environment).
+        count: number of worker processes (0: none).
+        api_socket: the bound, listening socket the API processes serve (required when
+            ``api_processes`` > 0).
+        api_processes: number of API processes (0: none; tests supervise workers alone).
+        store: used to fail a job whose worker was killed for the time limit, and to queue
+            again at once the job of a worker that died; without it such jobs wait for their
+            lease.
         hard_limit_s: wall time of one job after which its worker is killed (default
             ``job_time_limit_s + TIME_LIMIT_GRACE_S``).
         drain_s: on stop, how long a worker may go on with its job before giving it up.
-        env: base environment of the workers (default: this process's).
+        env: base environment of the children (default: this process's).
     """
 
     def __init__(
@@ -110,13 +141,17 @@ class Supervisor:
         settings: Settings,
         count: int,
         *,
+        api_socket: socket.socket | None = None,
+        api_processes: int = 0,
         store: Store | None = None,
         hard_limit_s: float | None = None,
         drain_s: float = DEFAULT_DRAIN_S,
         env: Mapping[str, str] | None = None,
     ) -> None:
-        if count < 0:
-            raise ValueError(f"count must be >= 0; got {count}")
+        if count < 0 or api_processes < 0:
+            raise ValueError(f"process counts must be >= 0; got {count}, {api_processes}")
+        if api_processes and api_socket is None:
+            raise ValueError("API processes need the listening socket")
         self.settings = settings
         self.store = store
         self.hard_limit_s = (
@@ -124,17 +159,22 @@ class Supervisor:
         )
         self.drain_s = drain_s
         self.env = worker_environment(settings, env)
-        self.slots = [WorkerSlot(i) for i in range(count)]
+        self.api_env = worker_environment(settings, env, with_keys=True)
+        self.api_socket = api_socket
+        self.slots = [ProcessSlot("worker", i) for i in range(count)]
+        self.api_slots = [ProcessSlot("api", i) for i in range(api_processes)]
+        self.worker_count = WorkerCount() if api_processes else None
         self._stopping = threading.Event()
         self._thread: threading.Thread | None = None
 
     # -- public ---------------------------------------------------------------------------
     def start(self) -> None:
-        """Start the workers and the watch thread (returns at once)."""
+        """Start the children and the watch thread (returns at once)."""
         if self._thread is not None:
             raise RuntimeError("supervisor already started")
-        for slot in self.slots:
+        for slot in self.api_slots + self.slots:
             self._spawn(slot)
+        self._publish()
         self._thread = threading.Thread(target=self._watch, name="supervisor", daemon=True)
         self._thread.start()
 
@@ -143,30 +183,41 @@ class Supervisor:
         return sum(1 for slot in self.slots if slot.alive)
 
     def pids(self) -> list[int | None]:
-        """Process id per slot (None while a slot waits for its restart)."""
+        """Process id per worker slot (None while a slot waits for its restart)."""
         return [slot.pid if slot.alive else None for slot in self.slots]
 
+    def api_pids(self) -> list[int | None]:
+        """Process id per API slot (None while a slot waits for its restart)."""
+        return [slot.pid if slot.alive else None for slot in self.api_slots]
+
+    def wait(self) -> None:
+        """Block until :meth:`stop` is called (from a signal handler, say)."""
+        while not self._stopping.wait(1.0):
+            pass
+
     def stop(self, timeout_s: float | None = None) -> None:
-        """Stop all workers: SIGTERM, wait up to ``timeout_s`` (default drain_s + 5 s) for them to
-        finish or give up their jobs, then SIGKILL the rest. Idempotent."""
+        """Stop all children: SIGTERM, wait up to ``timeout_s`` (default drain_s + 5 s) for them
+        to finish (API processes their requests, workers their jobs or giving them up), then
+        SIGKILL the rest. Idempotent."""
         self._stopping.set()
-        if self._thread is not None:
+        if self._thread is not None and self._thread is not threading.current_thread():
             self._thread.join()
         wait_s = self.drain_s + 5.0 if timeout_s is None else timeout_s
-        for slot in self.slots:
+        everyone = self.api_slots + self.slots
+        for slot in everyone:
             if slot.alive:
                 assert slot.process is not None
                 slot.process.send_signal(signal.SIGTERM)
         deadline = time.monotonic() + wait_s
-        for slot in self.slots:
+        for slot in everyone:
             if slot.process is None:
                 continue
             try:
                 slot.process.wait(timeout=max(0.0, deadline - time.monotonic()))
             except subprocess.TimeoutExpired:
                 log.warning(
-                    "worker %d (pid %d) did not stop in %.1f s; killing it",
-                    slot.index,
+                    "%s (pid %d) did not stop in %.1f s; killing it",
+                    slot.name,
                     slot.process.pid,
                     wait_s,
                 )
@@ -175,6 +226,8 @@ class Supervisor:
         for slot in self.slots:
             if slot.reader is not None:
                 slot.reader.join(timeout=1.0)
+        if self.worker_count is not None:
+            self.worker_count.set(0)
 
     def __enter__(self) -> Self:
         self.start()
@@ -184,12 +237,31 @@ class Supervisor:
         self.stop()
 
     # -- processes --------------------------------------------------------------------------
-    def _spawn(self, slot: WorkerSlot) -> None:
+    def _command(
+        self, slot: ProcessSlot
+    ) -> tuple[list[str], tuple[int, ...], tuple[int, int] | None]:
+        """The command line of ``slot``'s process, the fds it inherits, and (workers) the read
+        and write ends of its status pipe; the write end is closed here once it started."""
+        base = [sys.executable, "-m"]
+        if slot.kind == "api":
+            assert self.api_socket is not None
+            fds = [self.api_socket.fileno()]
+            cmd = base + [
+                "service.api.server",
+                "--socket-fd",
+                str(self.api_socket.fileno()),
+                "--parent-pid",
+                str(os.getpid()),
+                "--index",
+                str(slot.index),
+            ]
+            if self.worker_count is not None and self.settings.workers:
+                cmd += ["--workers-fd", str(self.worker_count.fd)]
+                fds.append(self.worker_count.fd)
+            return cmd, tuple(fds), None
         read_fd, write_fd = os.pipe()
         worker_id = f"{os.uname().nodename}:w{slot.index}.{slot.restarts}"
-        cmd = [
-            sys.executable,
-            "-m",
+        cmd = base + [
             "service.worker",
             "--worker-id",
             worker_id,
@@ -200,38 +272,46 @@ class Supervisor:
             "--drain-s",
             str(self.drain_s),
         ]
+        return cmd, (write_fd,), (read_fd, write_fd)
+
+    def _spawn(self, slot: ProcessSlot) -> None:
+        cmd, fds, pipe = self._command(slot)
+        read_fd, write_fd = pipe if pipe is not None else (None, None)
         try:
             process = subprocess.Popen(
                 cmd,
-                env=self.env,
-                pass_fds=(write_fd,),
+                env=self.api_env if slot.kind == "api" else self.env,
+                pass_fds=fds,
                 stdin=subprocess.DEVNULL,
                 start_new_session=True,
             )
         except OSError:
-            os.close(read_fd)
-            os.close(write_fd)
-            log.exception("worker %d could not be started", slot.index)
+            for fd in (read_fd, write_fd):
+                if fd is not None:
+                    os.close(fd)
+            log.exception("%s could not be started", slot.name)
             self._schedule_restart(slot)
             return
-        os.close(write_fd)
+        if write_fd is not None:
+            os.close(write_fd)
         with slot.lock:
             slot.process = process
             slot.started_at = time.monotonic()
             slot.job_id = slot.token = None
             slot.job_since = None
-        reader = os.fdopen(read_fd, "r")
-        slot.reader = threading.Thread(
-            target=self._read_status,
-            args=(slot, process, reader),
-            name=f"worker-{slot.index}-status",
-            daemon=True,
-        )
-        slot.reader.start()
-        log.info("worker %d started (pid %d, id %s)", slot.index, process.pid, worker_id)
+        if read_fd is not None:
+            reader = os.fdopen(read_fd, "r")
+            slot.reader = threading.Thread(
+                target=self._read_status,
+                args=(slot, process, reader),
+                name=f"worker-{slot.index}-status",
+                daemon=True,
+            )
+            slot.reader.start()
+        log.info("%s started (pid %d)", slot.name, process.pid)
 
     def _read_status(
-        self, slot: WorkerSlot, process: subprocess.Popen[bytes], stream: IO[str]
+        self, slot: ProcessSlot, process: subprocess.Popen[bytes], stream: IO[str]
     ) -> None:
         with stream:
             for line in stream:
@@ -250,7 +330,7 @@ class Supervisor:
                         slot.job_id = slot.token = None
                         slot.job_since = None
 
-    def _schedule_restart(self, slot: WorkerSlot) -> None:
+    def _schedule_restart(self, slot: ProcessSlot) -> None:
         now = time.monotonic()
         lived = now - slot.started_at
         slot.quick_deaths = 0 if lived >= STABLE_AFTER_S else slot.quick_deaths + 1
@@ -259,15 +339,20 @@ class Supervisor:
         slot.process = None
         slot.restarts += 1
 
+    def _publish(self) -> None:
+        if self.worker_count is not None:
+            self.worker_count.set(self.alive_count())
+
     def _watch(self) -> None:
         while not self._stopping.wait(WATCH_INTERVAL_S):
-            for slot in self.slots:
+            for slot in self.api_slots + self.slots:
                 try:
                     self._look_after(slot)
                 except Exception:  # the watch must go on whatever one slot does
-                    log.exception("supervising worker %d failed", slot.index)
+                    log.exception("supervising %s failed", slot.name)
+            self._publish()
 
-    def _look_after(self, slot: WorkerSlot) -> None:
+    def _look_after(self, slot: ProcessSlot) -> None:
         now = time.monotonic()
         if slot.process is None:
             if now >= slot.next_start_at and not self._stopping.is_set():
@@ -276,14 +361,16 @@ class Supervisor:
         code = slot.process.poll()
         if code is not None:
             with slot.lock:
-                job_id = slot.job_id
+                job_id, token = slot.job_id, slot.token
             log.warning(
-                "worker %d (pid %d) exited with %s%s; restarting",
-                slot.index,
+                "%s (pid %d) exited with %s%s; restarting",
+                slot.name,
                 slot.process.pid,
                 code,
-                f" while running job {job_id} (claimed again after its lease)" if job_id else "",
+                f" while running job {job_id}" if job_id else "",
             )
+            if token is not None:
+                self._abandon(job_id, token)
             self._schedule_restart(slot)
             return
         with slot.lock:
@@ -292,7 +379,17 @@ class Supervisor:
         if overdue:
             self._kill_for_time(slot, job_id, token)
 
-    def _kill_for_time(self, slot: WorkerSlot, job_id: str | None, token: str | None) -> None:
+    def _abandon(self, job_id: str | None, token: str) -> None:
+        """Queue the job of a worker that died again at once (its lease would hold it)."""
+        if self.store is None:
+            return
+        try:
+            if self.store.abandon(token):
+                log.info("job %s is queued again (its worker died)", job_id)
+        except Exception:
+            log.warning("could not queue job %s again; it is claimed after its lease", job_id)
+
+    def _kill_for_time(self, slot: ProcessSlot, job_id: str | None, token: str | None) -> None:
         assert slot.process is not None
         log.warning(
             "job %s ran past the hard limit of %.1f s; killing worker %d (pid %d)",

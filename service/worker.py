@@ -42,6 +42,8 @@ from typing import Any, Self
 
 from engine.errors import InvalidJob, RobotNotFound
 from schemas.job import Job, RobotRef, parse_job
+from service.outage import OutageLog
+from service.parent_watch import follow_parent
 from service.settings import Settings
 from service.store.records import Claim, Progress
 from service.store.store import Store
@@ -58,6 +60,8 @@ POLL_JITTER = 0.25
 #: (default; the supervisor passes its own). A job it drops goes back to the queue at once
 #: (``Store.release``), its attempt not counted.
 DEFAULT_DRAIN_S = 10.0
+#: After the supervisor died, how long a worker may take to give its job back before it exits.
+PARENT_GONE_GRACE_S = 10.0
 #: Longest exception message kept in a solver-error problem.
 MAX_DETAIL_CHARS = 2000
 
@@ -211,8 +215,10 @@ class JobRun:
         claim: Claim,
         lease_s: float,
         should_release: Callable[[], bool] = lambda: False,
+        outage: OutageLog | None = None,
     ) -> None:
         self.store = store
+        self.outage = outage or OutageLog(log, "the store")
         self.claim = claim
         self.lease_s = lease_s
         self.should_release = should_release
@@ -254,8 +260,9 @@ class JobRun:
                     else:
                         answer = self.store.heartbeat(self.claim.token, self.lease_s)
                 self._note(answer)
-            except Exception:  # a database hiccup; the next beat tries again
-                log.exception("heartbeat of job %s failed", self.claim.job.id)
+                self.outage.succeeded()
+            except Exception as exc:  # a database hiccup; the next beat tries again
+                self.outage.failed(exc, f"heartbeat of job {self.claim.job.id}")
             if self.lost:
                 return
 
@@ -278,10 +285,11 @@ class JobRun:
             self._last_write = now
             try:
                 answer = self.store.write_progress(self.claim.token, report)
-            except Exception:  # a database hiccup must not fail the solve; the next write retries
-                log.exception("progress of job %s not written", self.claim.job.id)
+            except Exception as exc:  # a database hiccup must not fail the solve; retried later
+                self.outage.failed(exc, f"progress of job {self.claim.job.id}")
                 self._pending = report
                 return
+            self.outage.succeeded()
         self._note(answer)
         self._raise_if_stopped()
 
@@ -339,9 +347,13 @@ class Worker:
         self._stop = threading.Event()
         self._stop_at: float | None = None
         self.jobs_done = 0
+        self.outage = OutageLog(log, "the store")
 
-    def stop(self) -> None:
-        """Ask the loop to end: no new claims; the current job may finish within drain_s."""
+    def stop(self, drain_s: float | None = None) -> None:
+        """Ask the loop to end: no new claims; the current job may finish within ``drain_s``
+        (default: the worker's own; 0 gives the job back at the engine's next iteration)."""
+        if drain_s is not None:
+            self.drain_s = min(self.drain_s, drain_s)
         if self._stop_at is None:
             self._stop_at = time.monotonic()
         self._stop.set()
@@ -368,8 +380,9 @@ class Worker:
                 break
             try:
                 took = self.run_once()
-            except Exception:  # the store is down: wait and try again, never die of it
-                log.exception("worker %s: claiming a job failed", self.worker_id)
+                self.outage.succeeded()
+            except Exception as exc:  # the store is down: wait and try again, never die of it
+                self.outage.failed(exc, f"worker {self.worker_id} claiming a job")
                 took = False
             if not took:
                 pause = self.settings.poll_interval_s * random.uniform(
@@ -403,7 +416,9 @@ class Worker:
         job_id = claim.job.id
         t0 = time.monotonic()
         log.info("job %s: claimed (attempt %d)", job_id, claim.job.attempts)
-        with JobRun(self.store, claim, self.settings.lease_s, self._release_due) as run:
+        with JobRun(
+            self.store, claim, self.settings.lease_s, self._release_due, self.outage
+        ) as run:
             try:
                 if run.cancelled:
                     raise Cancelled(job_id)
@@ -498,7 +513,7 @@ def main(argv: list[str] | None = None) -> int:
         # Solving is batch work; the API process beside it serves people and dashboards.
         os.nice(settings.worker_nice)
     warm_up()
-    store = Store(settings.store_url())
+    store = Store(settings.store_url(), timeout_s=settings.database_timeout_s)
     channel = StatusChannel(args.status_fd)
     worker = Worker(
         store,
@@ -515,6 +530,9 @@ def main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGTERM, on_signal)
     signal.signal(signal.SIGINT, on_signal)
     parent = args.parent_pid
+    if parent is not None:
+        # The supervisor was killed outright: give the job back at the next iteration and go.
+        follow_parent(parent, lambda: worker.stop(drain_s=0.0), grace_s=PARENT_GONE_GRACE_S)
     try:
         worker.run_forever(alive=lambda: parent is None or os.getppid() == parent)
     finally:

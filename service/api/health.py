@@ -3,6 +3,8 @@ scrapers run inside the deployment (an open service binds to localhost)."""
 
 from __future__ import annotations
 
+import asyncio
+
 from fastapi import APIRouter, Response
 
 from service.api.context import Context
@@ -10,6 +12,9 @@ from service.api.problems import ProblemError, problem_responses
 from service.api.resources import Health, Readiness
 
 router = APIRouter(tags=["operations"])
+
+#: How long /readyz waits for the store's answer to a ping, seconds.
+READY_TIMEOUT_S = 1.5
 
 #: Prometheus text exposition format (version 0.0.4, what every scraper reads).
 PROMETHEUS_MEDIA_TYPE = "text/plain; version=0.0.4; charset=utf-8"
@@ -21,8 +26,9 @@ PROMETHEUS_MEDIA_TYPE = "text/plain; version=0.0.4; charset=utf-8"
     summary="Liveness: the process is up",
     response_model=Health,
 )
-def healthz() -> Health:
-    """Always 200 while the process serves requests; checks nothing else."""
+async def healthz() -> Health:
+    """Always 200 while the process serves requests; checks nothing else (and needs no thread
+    of the request pool, so it answers while every one is busy)."""
     return Health()
 
 
@@ -35,10 +41,16 @@ def healthz() -> Health:
         503, s503="Not ready: the store does not answer, or no local worker is alive."
     ),
 )
-def readyz(ctx: Context) -> Readiness:
-    """200 when the store answers and, if this process manages local workers, at least one is
-    alive; else a 503 problem saying which."""
-    database = ctx.store.ping()
+async def readyz(ctx: Context) -> Readiness:
+    """200 when the store answers and, if this service runs local workers, at least one is
+    alive; else a 503 problem saying which. Answers within 2 s whatever the database does: the
+    ping runs on a thread of the store's own and is given :data:`READY_TIMEOUT_S`."""
+    try:
+        database = await asyncio.wait_for(
+            asyncio.shield(asyncio.wrap_future(ctx.store.ping_future())), READY_TIMEOUT_S
+        )
+    except TimeoutError:
+        database = False
     workers = ctx.workers_alive() if ctx.workers_alive is not None else None
     failing = []
     if not database:

@@ -23,11 +23,13 @@ from __future__ import annotations
 
 import base64
 import binascii
+import concurrent.futures
 import hashlib
 import json
 import math
 import os
 import secrets
+import threading
 import time
 import weakref
 from collections.abc import Iterator, Mapping
@@ -87,6 +89,43 @@ _CROCKFORD = "0123456789ABCDEFGHJKMNPQRSTVWXYZ"
 
 #: Pooled SQLite connections (a connection is a file handle and a page cache; cheap to keep).
 SQLITE_POOL_SIZE = 40
+
+DEFAULT_TIMEOUT_S = 5.0
+"""Longest wait for the database (connect, pool checkout, one round trip of a statement)."""
+
+#: TCP keepalive of PostgreSQL connections: a peer that vanished (network cut, host down) is
+#: noticed in about idle + interval * count seconds even on an idle pooled connection.
+PG_KEEPALIVE = {"keepalives": 1, "keepalives_idle": 10, "keepalives_interval": 5}
+
+
+def _timed_psycopg_connection(timeout_s: float) -> Any:
+    """A psycopg connection class whose every wait on the server is bounded by ``timeout_s``.
+
+    psycopg (3.3) waits for a query's answer without a time limit, and a server-side
+    ``statement_timeout`` cannot help when the server (or something between) stops answering
+    with the connection still open: the request would hang for as long as TCP does. psycopg's
+    ``Connection.wait`` takes a ``timeout``; the cursor leaves it out, so this subclass fills it
+    in. When it runs out the connection is closed (its state is unknown) and an
+    ``OperationalError`` raised, which SQLAlchemy sees as a disconnect and the pool discards.
+    """
+    import psycopg
+    from psycopg import errors as pg_errors
+
+    wait_timeout = getattr(pg_errors, "_WaitTimeout", None)
+
+    class TimedConnection(psycopg.Connection):
+        def wait(self, gen: Any, interval: float = 0.1, timeout: float | None = None) -> Any:
+            try:
+                return super().wait(gen, interval=interval, timeout=timeout or timeout_s)
+            except Exception as exc:
+                if wait_timeout is None or not isinstance(exc, wait_timeout):
+                    raise
+                self.pgconn.finish()
+                raise psycopg.OperationalError(
+                    f"the database did not answer within {timeout_s:g} s"
+                ) from None
+
+    return TimedConnection
 
 
 class IdempotencyConflict(Exception):
@@ -258,8 +297,15 @@ def _configure_sqlite(engine: Engine, *, in_memory: bool) -> None:
 class Store:
     """Durable store of the service (see the module docstring)."""
 
-    def __init__(self, url: str) -> None:
-        """Connect (lazily) to ``url``; call :meth:`migrate` once before use."""
+    def __init__(self, url: str, *, timeout_s: float = DEFAULT_TIMEOUT_S) -> None:
+        """Connect (lazily) to ``url``; call :meth:`migrate` once before use.
+
+        ``timeout_s`` bounds every wait for the database: connecting, taking a connection from
+        the pool, and each round trip of a statement (PostgreSQL; SQLite waits at most its busy
+        timeout for the write lock). A call that runs out raises ``OperationalError`` (the API
+        answers 503).
+        """
+        self.timeout_s = timeout_s
         parsed = make_url(url)
         backend = parsed.get_backend_name()
         kwargs: dict[str, Any] = {}
@@ -280,9 +326,15 @@ class Store:
                 kwargs.update(pool_size=SQLITE_POOL_SIZE, max_overflow=SQLITE_POOL_SIZE)
             kwargs["connect_args"] = connect_args
         elif backend == "postgresql":
-            kwargs.update(pool_pre_ping=True, pool_size=5, max_overflow=15)
+            kwargs.update(pool_pre_ping=True, pool_size=5, max_overflow=15, pool_timeout=timeout_s)
+            connect_args = {k: v for k, v in PG_KEEPALIVE.items() if k not in parsed.query}
+            connect_args.setdefault("keepalives_count", 3)
             if "connect_timeout" not in parsed.query:
-                kwargs["connect_args"] = {"connect_timeout": 10}
+                connect_args["connect_timeout"] = max(1, math.ceil(timeout_s))
+            if "tcp_user_timeout" not in parsed.query:
+                # Unacknowledged data (the peer is gone) fails the connection after this, ms.
+                connect_args["tcp_user_timeout"] = int(timeout_s * 1000)
+            kwargs["connect_args"] = connect_args
         else:
             raise ValueError(
                 f"database URL {parsed.render_as_string(hide_password=True)!r}: the store runs "
@@ -291,9 +343,19 @@ class Store:
             )
         self.url = parsed
         self.backend = backend
+        self._ping_pool = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="store-ping")
+        self._ping_lock = threading.Lock()
+        self._ping: concurrent.futures.Future[bool] | None = None
         self._engine = create_engine(parsed, **kwargs)
         if backend == "sqlite":
             _configure_sqlite(self._engine, in_memory=in_memory)
+        else:
+            connection_class = _timed_psycopg_connection(timeout_s)
+
+            @event.listens_for(self._engine, "do_connect")
+            def _connect(dialect: Any, record: Any, cargs: Any, cparams: Any) -> Any:
+                return connection_class.connect(*cargs, **cparams)
+
         self._writer = self._engine.execution_options(cellplace_writes=True)
 
         # A worker process forked from a process that used the store must not share its
@@ -328,8 +390,26 @@ class Store:
             config.attributes["connection"] = connection
             command.upgrade(config, "head")
 
-    def ping(self) -> bool:
-        """True when the database answers (for /readyz)."""
+    def ping(self, timeout_s: float | None = None) -> bool:
+        """True when the database answers ``SELECT 1`` within ``timeout_s`` (default: the
+        store's timeout), for /readyz. The query runs on a thread of its own, at most one at a
+        time: while one hangs, later pings wait on the same one, so a database that stopped
+        answering costs one thread, not one per probe."""
+        wait_s = self.timeout_s if timeout_s is None else timeout_s
+        try:
+            return bool(self.ping_future().result(timeout=wait_s))
+        except concurrent.futures.TimeoutError:
+            return False
+
+    def ping_future(self) -> concurrent.futures.Future[bool]:
+        """The ping in flight, or a new one: a future of :meth:`ping`'s answer (for an async
+        caller, which awaits it with its own time limit)."""
+        with self._ping_lock:
+            if self._ping is None or self._ping.done():
+                self._ping = self._ping_pool.submit(self._ping_once)
+            return self._ping
+
+    def _ping_once(self) -> bool:
         try:
             with self._engine.connect() as connection:
                 connection.exec_driver_sql("SELECT 1")
@@ -339,6 +419,7 @@ class Store:
 
     def close(self) -> None:
         """Dispose of the connection pool."""
+        self._ping_pool.shutdown(wait=False, cancel_futures=True)
         self._engine.dispose()
 
     # -- jobs (API side, tenant-scoped) ------------------------------------------------------

@@ -26,6 +26,7 @@ from sqlalchemy.exc import OperationalError
 
 from service.sandbox import DocumentSandbox, SandboxLimits
 from service.store import Store
+from tests.service.serving import Server
 
 PG_ADMIN_URL = os.environ.get(
     "CELLPLACE_TEST_PG_URL", "postgresql+psycopg://root@127.0.0.1:5432/test"
@@ -118,3 +119,13 @@ def sandbox() -> Iterator[DocumentSandbox]:
         yield shared
     finally:
         shared.close()
+
+
+@pytest.fixture
+def servers() -> Iterator[list[Server]]:
+    """The ``cellplace serve`` processes a test starts (:func:`tests.service.serving.start`),
+    killed with all their children after it."""
+    started: list[Server] = []
+    yield started
+    for server in started:
+        server.kill()

@@ -12,154 +12,30 @@
 from __future__ import annotations
 
 import json
-import os
-import queue
 import re
-import signal
 import subprocess
 import sys
-import threading
-import time
-from collections.abc import Iterator
 from pathlib import Path
-from typing import IO, Any
 
 import httpx
 import numpy as np
 import pytest
 
 from service.cli import EXIT_FEASIBLE, EXIT_INVALID
+from tests.service.serving import (
+    WAIT_S,
+    Server,
+    clean_environment,
+    start,
+    submit,
+    wait_done,
+)
 
 pytestmark = pytest.mark.slow  # a real `cellplace serve` and CLI processes
 
 REPO = Path(__file__).resolve().parents[2]
 FLAT_TABLE = REPO / "examples" / "paper_flat_table.json"
 API_KEY = "e2e-key-0123456789"
-START_S = 60.0
-WAIT_S = 60.0
-
-
-def clean_environment(**settings: str) -> dict[str, str]:
-    """This process's environment without CELLPLACE_* (so the test sees only its own settings),
-    with short leases and polls."""
-    env = {k: v for k, v in os.environ.items() if not k.startswith("CELLPLACE_")}
-    env.update(CELLPLACE_LEASE_S="1.5", CELLPLACE_POLL_INTERVAL_S="0.05", **settings)
-    return env
-
-
-class Server:
-    """A ``cellplace serve`` subprocess on a port it chose (``--port 0``)."""
-
-    def __init__(self, data_dir: Path, workers: int, log: Path, **settings: str) -> None:
-        self.log = log
-        self._log_file = log.open("ab")
-        self.process = subprocess.Popen(
-            [
-                sys.executable,
-                "-m",
-                "service.cli",
-                "serve",
-                "--port",
-                "0",
-                "--workers",
-                str(workers),
-                "--data-dir",
-                str(data_dir),
-            ],
-            env=clean_environment(**settings),
-            cwd=REPO,
-            stdout=subprocess.PIPE,
-            stderr=self._log_file,
-        )
-        assert self.process.stdout is not None
-        self._lines: queue.Queue[str] = queue.Queue()
-        threading.Thread(target=self._read, args=(self.process.stdout,), daemon=True).start()
-        self.url = self._wait_for_url()
-        self._wait_healthy()
-
-    def _read(self, stream: IO[bytes]) -> None:
-        for line in stream:
-            self._lines.put(line.decode(errors="replace"))
-
-    def _wait_for_url(self) -> str:
-        deadline = time.monotonic() + START_S
-        while time.monotonic() < deadline:
-            try:
-                line = self._lines.get(timeout=0.1)
-            except queue.Empty:
-                if self.process.poll() is not None:
-                    raise AssertionError(
-                        f"serve exited with {self.process.returncode}:\n{self.output()}"
-                    ) from None
-                continue
-            match = re.search(r"serving on (http://\S+)", line)
-            if match:
-                return match.group(1)
-        raise AssertionError(f"serve printed no URL in {START_S:g} s:\n{self.output()}")
-
-    def _wait_healthy(self) -> None:
-        deadline = time.monotonic() + START_S
-        while time.monotonic() < deadline:
-            try:
-                if httpx.get(f"{self.url}/healthz", timeout=2.0).status_code == 200:
-                    return
-            except httpx.TransportError:
-                pass
-            time.sleep(0.05)
-        raise AssertionError(f"{self.url}/healthz never answered:\n{self.output()}")
-
-    def output(self) -> str:
-        return self.log.read_text(errors="replace")
-
-    def terminate(self, timeout_s: float = 30.0) -> int:
-        """SIGTERM, as a service manager stops it; the exit code."""
-        self.process.send_signal(signal.SIGTERM)
-        try:
-            return self.process.wait(timeout=timeout_s)
-        finally:
-            self._log_file.close()
-
-    def kill(self) -> None:
-        if self.process.poll() is None:
-            self.process.kill()
-            self.process.wait(timeout=10)
-
-
-@pytest.fixture
-def servers(tmp_path: Path) -> Iterator[list[Server]]:
-    started: list[Server] = []
-    yield started
-    for server in started:
-        server.kill()
-
-
-def start(
-    servers: list[Server], data_dir: Path, workers: int, name: str, **settings: str
-) -> Server:
-    server = Server(data_dir, workers, data_dir.parent / f"{name}.log", **settings)
-    servers.append(server)
-    return server
-
-
-def wait_done(client: httpx.Client, job_id: str) -> dict[str, Any]:
-    """Poll a job like a client does, to a terminal state."""
-    deadline = time.monotonic() + WAIT_S
-    while time.monotonic() < deadline:
-        response = client.get(f"/v1/jobs/{job_id}")
-        assert response.status_code == 200, response.text
-        job: dict[str, Any] = response.json()
-        if job["status"] in ("succeeded", "failed", "cancelled"):
-            return job
-        time.sleep(0.1)
-    raise AssertionError(f"job {job_id} did not end in {WAIT_S:g} s")
-
-
-def submit(client: httpx.Client, body: bytes) -> dict[str, Any]:
-    response = client.post("/v1/jobs", content=body, headers={"Content-Type": "application/json"})
-    assert response.status_code == 202, response.text
-    job: dict[str, Any] = response.json()
-    assert response.headers["Location"].endswith(f"/v1/jobs/{job['id']}")
-    return job
 
 
 def run_cli(*args: str, env: dict[str, str] | None = None) -> subprocess.CompletedProcess[str]:

@@ -10,7 +10,6 @@ kills one whose job runs past the hard limit.
 
 from __future__ import annotations
 
-import itertools
 import json
 import os
 import signal
@@ -42,6 +41,7 @@ from service.worker import (
     resolve_robot,
     solver_error_problem,
 )
+from tests.service.serving import slow_job
 
 EXAMPLES = Path(__file__).resolve().parents[2] / "examples"
 TENANT = "public"
@@ -57,22 +57,6 @@ WAIT_S = 60.0
 def flat_table() -> dict[str, Any]:
     """The paper's flat-table job (about 1 s to solve), as the API would store it."""
     return parse_job((EXAMPLES / "paper_flat_table.json").read_bytes()).model_dump(mode="json")
-
-
-def slow_job() -> dict[str, Any]:
-    """The flat-table job on an 8x denser path with 8 quadrature points a segment: the same
-    seam, about 3.5 s of solving, reporting progress all along (for cancel and kill -9)."""
-    doc = json.loads((EXAMPLES / "paper_flat_table.json").read_text())
-    frames = doc["path"]["frames"]
-    dense: list[dict[str, Any]] = []
-    for a, b in itertools.pairwise(frames):
-        for t in np.linspace(0.0, 1.0, 8, endpoint=False):
-            p = (1 - t) * np.asarray(a["position"]) + t * np.asarray(b["position"])
-            dense.append({"position": p.tolist(), "quat_wxyz": a["quat_wxyz"]})
-    dense.append(frames[-1])
-    doc["path"] = {"frames": dense, "samples_per_segment": 8}
-    doc["name"] = "flat table, dense path"
-    return parse_job(doc).model_dump(mode="json")
 
 
 def submit(store: Store, spec: dict[str, Any]) -> JobRecord:
