@@ -12,6 +12,15 @@ service buffer gigabytes. This middleware answers 413 with a problem body:
 It is a plain ASGI callable rather than Starlette's ``BaseHTTPMiddleware``, which would read
 the body through its own stream and cannot stop a request part-way.
 
+A JSON body is bounded in a second way: by the number of values it holds, counted while it
+streams in as its commas and opening brackets (``bytes.count``, a few ms for 30 MB; strings are
+counted too, so the count can only be too high). Parsing costs memory per value, not per byte:
+a 21.5 MB job of 200,000 path frames took +500 MB and 13 s to parse before the schema's
+2,000-frame limit could refuse it. The largest job the schema accepts (2,000 frames, 256
+boxes, 64 branches) holds about 30,000 values; beyond :data:`MAX_JSON_VALUES` the body is
+refused with a 413 problem (``too-many-values``) before any JSON parser sees it. A mesh is one
+value (a base64 string), so this bounds the structure, not the mesh.
+
 The problem's ``detail`` advises what helps on the route that was refused (:func:`advice`): a
 job names large meshes by ``part.mesh_id`` after uploading them once with ``POST /v1/meshes``;
 a mesh upload is that upload already, so it is told the limit, the setting that raises it and
@@ -28,6 +37,9 @@ from service.api.problems import PROBLEM_MEDIA_TYPE, problem_body, problem_type
 
 #: The setting that sets the limit (service.settings.Settings.max_body_bytes).
 LIMIT_SETTING = "CELLPLACE_MAX_BODY_BYTES"
+
+#: Most JSON values (commas plus opening brackets) a body may hold.
+MAX_JSON_VALUES = 100_000
 
 #: The routes whose bodies the advice is specific to.
 JOBS_PATH = "/v1/jobs"
@@ -85,14 +97,35 @@ def _declared_length(scope: Scope) -> int | None:
     return None
 
 
-class BodyLimitMiddleware:
-    """Refuse request bodies over ``max_body_bytes`` with a 413 problem (see module doc)."""
+def _is_json(scope: Scope) -> bool:
+    from service.api.media_types import is_json
 
-    def __init__(self, app: ASGIApp, max_body_bytes: int) -> None:
+    for name, value in scope.get("headers", ()):
+        if name == b"content-type":
+            return is_json(value.decode("latin-1"))
+    return False
+
+
+def json_values(chunk: bytes) -> int:
+    """An upper bound of the JSON values that begin in ``chunk``: its commas and opening
+    brackets (each value but the first of a container follows a comma; containers open)."""
+    return chunk.count(b",") + chunk.count(b"[") + chunk.count(b"{")
+
+
+class BodyLimitMiddleware:
+    """Refuse request bodies over ``max_body_bytes``, and JSON bodies of more than
+    ``max_json_values`` values, with a 413 problem (see module doc)."""
+
+    def __init__(
+        self, app: ASGIApp, max_body_bytes: int, max_json_values: int = MAX_JSON_VALUES
+    ) -> None:
         if max_body_bytes <= 0:
             raise ValueError(f"max_body_bytes must be positive, got {max_body_bytes}")
+        if max_json_values <= 0:
+            raise ValueError(f"max_json_values must be positive, got {max_json_values}")
         self.app = app
         self.max_body_bytes = max_body_bytes
+        self.max_json_values = max_json_values
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
         if scope["type"] != "http":
@@ -105,17 +138,24 @@ class BodyLimitMiddleware:
             return
 
         received = 0
+        values = 0
+        count_values = _is_json(scope)
         exceeded = False
+        too_many_values = False
         response_started = False
 
         async def limited_receive() -> Message:
-            nonlocal received, exceeded
+            nonlocal received, values, exceeded, too_many_values
             if exceeded:
                 raise BodyTooLarge(limit, received)
             message = await receive()
             if message["type"] == "http.request":
-                received += len(message.get("body", b""))
-                if received > limit:
+                chunk = message.get("body", b"")
+                received += len(chunk)
+                if count_values:
+                    values += json_values(chunk)
+                    too_many_values = values > self.max_json_values
+                if received > limit or too_many_values:
                     exceeded = True
                     raise BodyTooLarge(limit, received)
             return message
@@ -134,19 +174,38 @@ class BodyLimitMiddleware:
             if not exceeded:
                 raise
         if exceeded and not response_started:
-            await self._refuse(scope, send, f"more than {limit} bytes arrived")
+            if too_many_values:
+                await self._refuse_values(scope, send, received)
+            else:
+                await self._refuse(scope, send, f"more than {limit} bytes arrived")
 
     async def _refuse(self, scope: Scope, send: Send, what: str) -> None:
-        path = scope.get("root_path", "") + scope.get("path", "")
         hint = advice(scope.get("method", ""), route_path(scope), self.max_body_bytes)
         body = problem_body(
-            path,
+            scope.get("root_path", "") + scope.get("path", ""),
             413,
             f"request body too large: {what}; {hint}",
             type_=problem_type("body-too-large"),
             title="Request body too large",
             extensions={"max_body_bytes": self.max_body_bytes},
         )
+        await self._send_413(send, body)
+
+    async def _refuse_values(self, scope: Scope, send: Send, received: int) -> None:
+        body = problem_body(
+            scope.get("root_path", "") + scope.get("path", ""),
+            413,
+            f"the JSON body holds more than {self.max_json_values} values (its first {received} "
+            "bytes, counted by commas and brackets), far more than any valid request: a job has "
+            "at most 2000 path frames and 256 environment boxes; split a longer path into jobs",
+            type_=problem_type("too-many-values"),
+            title="Request body too large",
+            extensions={"max_json_values": self.max_json_values},
+        )
+        await self._send_413(send, body)
+
+    @staticmethod
+    async def _send_413(send: Send, body: dict[str, object]) -> None:
         payload = json.dumps(body, separators=(",", ":")).encode()
         await send(
             {

@@ -13,8 +13,15 @@ import pytest
 from fastapi.testclient import TestClient
 from starlette.types import Message, Receive, Scope, Send
 
+from schemas.job import EXAMPLE_JOB
 from service.api.app import create_app
-from service.api.body_limit import BodyLimitMiddleware, advice, route_path
+from service.api.body_limit import (
+    MAX_JSON_VALUES,
+    BodyLimitMiddleware,
+    advice,
+    json_values,
+    route_path,
+)
 from service.settings import Settings
 from service.store import Store
 
@@ -216,3 +223,27 @@ def test_mesh_upload_over_the_limit_is_413(client: TestClient) -> None:
 def test_requests_under_the_limit_work(client: TestClient) -> None:
     assert client.post("/v1/robots", json={"id": "x"}).status_code == 422
     assert client.get("/healthz").status_code == 200
+
+
+JSON = {"Content-Type": "application/json"}
+
+
+def test_a_json_body_of_too_many_values_is_refused_before_it_is_parsed(store: Store) -> None:
+    app = create_app(Settings(api_keys=[]), store)
+    with TestClient(app, raise_server_exceptions=False) as client:
+        frames = [{"position": [0.0, 0.0, 0.0], "quat_wxyz": [1.0, 0.0, 0.0, 0.0]}] * 20_000
+        body = json.dumps({**EXAMPLE_JOB, "path": {"frames": frames}}).encode()
+        response = client.post("/v1/jobs", content=body, headers=JSON)
+        assert response.status_code == 413, response.text
+        problem = response.json()
+        assert problem["type"].endswith("/too-many-values")
+        assert problem["max_json_values"] == MAX_JSON_VALUES
+        assert "2000 path frames" in problem["detail"]
+        # The largest job the schema takes is far below the bound, and a mesh is one value.
+        largest = {**EXAMPLE_JOB, "path": {"frames": frames[:2000]}}
+        largest["environment"] = {
+            "boxes": [{"size": [0.1, 0.1, 0.1], "pose": frames[0]} for _ in range(256)]
+        }
+        raw = json.dumps(largest).encode()
+        assert json_values(raw) < MAX_JSON_VALUES / 3
+        assert client.post("/v1/jobs", content=raw, headers=JSON).status_code != 413

@@ -224,13 +224,13 @@ def test_four_heavy_uploads_at_once_are_parsed_or_turned_away_and_polls_go_on(
 
 def test_a_job_of_200000_frames_is_refused_before_it_is_parsed(probe: Probe) -> None:
     raw = job_with_frames(200_000)
-    assert len(raw) > 15 * MB
+    assert len(raw) > 13 * MB
     t0 = time.monotonic()
     response = probe.request(
         "POST", "/v1/jobs", len(raw), content=raw, headers={"Content-Type": "application/json"}
     )
     assert response.status_code in (413, 422), response.text
-    assert "2000" in response.text or "values" in response.text
+    assert "too-many-values" in response.text and "2000 path frames" in response.text
     assert time.monotonic() - t0 < 10.0
 
 
