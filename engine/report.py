@@ -11,7 +11,9 @@ import math
 import numpy as np
 
 from engine import certify as cert_mod
+from engine.mesh import flat_part_warning
 from engine.objective import Evaluation
+from engine.problem import Problem
 from engine.search import Solution
 from engine.sumt import BranchOutcome
 from schemas import result as out
@@ -114,6 +116,18 @@ def _message(s: Solution) -> str:
     )
 
 
+def _warnings(problem: Problem) -> list[str]:
+    """What did not stop the solve but is worth knowing: today, a flat part mesh (it has no
+    inside, so collision checking sees only its surface; see
+    :func:`engine.mesh.flat_part_warning`). Only when collision checking is on."""
+    part = getattr(problem.scene, "part", None)
+    triangles = getattr(part, "triangles", None)
+    if triangles is None:  # no collision checking, no part, or a box part
+        return []
+    warning = flat_part_warning(triangles, float(getattr(part, "volume", math.nan)))
+    return [] if warning is None else [warning]
+
+
 def build_result(
     solution: Solution, job_name: str | None, setup_s: float, total_s: float
 ) -> out.Result:
@@ -175,6 +189,7 @@ def build_result(
         branches=branches,
         history=history,
         subpaths=[_subpath(sp) for sp in s.subpaths],
+        warnings=_warnings(p),
         timings=out.Timings(
             total_s=total_s,
             setup_s=setup_s,

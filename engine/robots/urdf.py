@@ -12,7 +12,10 @@ Choices (written down, as docs/architecture.md says):
 * Collision ``cylinder`` -> capsule along its axis, ``sphere`` -> capsule of zero length,
   ``box`` -> capsule along its longest edge enclosing it; ``mesh`` elements are skipped and
   named in the model's ``source``.
-* Untrusted text: size-capped, and DOCTYPE / ENTITY declarations are refused (entity expansion).
+* Untrusted text: before pinocchio sees it, :func:`engine.robots.urdf_bounds.check_urdf` caps
+  its size, refuses DOCTYPE / ENTITY declarations (entity expansion), bounds the XML nesting, the
+  link and joint counts and the tree depth (pinocchio's parser recurses per link), and checks
+  that the joints form one tree in which ``tip_link`` hangs below ``base_link``.
 """
 
 from __future__ import annotations
@@ -29,9 +32,8 @@ from engine.kinematics.numerical import NumericalIKSolver
 from engine.robots.catalog import self_collision_pairs
 from engine.robots.model import Capsule, RobotModel
 from engine.robots.pinocchio_model import build_pinocchio_model
+from engine.robots.urdf_bounds import FIELD, check_urdf
 from engine.transforms import Array, homogeneous, rpy_to_matrix
-
-FIELD = "robot.urdf"
 
 
 @dataclass(frozen=True)
@@ -164,52 +166,15 @@ def _collision_capsules(
     return out
 
 
-def load_urdf_robot(
-    urdf_xml: str,
-    base_link: str = "base_link",
-    tip_link: str = "tool0",
-    robot_id: str = "custom",
-    max_bytes: int = 2_000_000,
-) -> RobotModel:
-    """Build a :class:`RobotModel` from URDF text for the chain ``base_link`` -> ``tip_link``.
+def _chain(joints: dict[str, _Joint], base_link: str, tip_link: str) -> list[_Joint]:
+    """The joints from ``base_link`` to ``tip_link``, base first.
 
-    Raises:
-        InvalidJob: field ``robot.urdf``, when the text is too large, not XML, not a URDF
-            pinocchio accepts, names a link that does not exist (the message lists the links),
-            has no path between the links, has a prismatic / planar / floating joint on it, or
-            does not have 6 or 7 revolute joints on it.
+    Walks from the tip to its parents with a visited set, so it ends whatever the document
+    (:func:`~engine.robots.urdf_bounds.check_urdf` refuses cycles before, but this walk does
+    not rely on it).
     """
-    if len(urdf_xml.encode("utf-8")) > max_bytes:
-        raise InvalidJob(
-            FIELD, f"URDF is {len(urdf_xml.encode('utf-8'))} bytes; at most {max_bytes} allowed"
-        )
-    if "<!DOCTYPE" in urdf_xml or "<!ENTITY" in urdf_xml:
-        raise InvalidJob(FIELD, "DOCTYPE / ENTITY declarations are not allowed in a URDF")
-    try:
-        root = ET.fromstring(urdf_xml)
-    except ET.ParseError as exc:
-        raise InvalidJob(FIELD, f"not XML: {exc}") from None
-    if root.tag != "robot":
-        raise InvalidJob(FIELD, f"root element is <{root.tag}>, a URDF needs <robot>")
-    links = {el.get("name", ""): el for el in root.findall("link")}
-    if not links:
-        raise InvalidJob(
-            FIELD,
-            "the URDF defines no <link> elements; a robot needs its links "
-            "and the joints between them",
-        )
-    for which, name in (("base_link", base_link), ("tip_link", tip_link)):
-        if name not in links:
-            raise InvalidJob(
-                FIELD, f"{which} '{name}' not found; links are {', '.join(sorted(links))}"
-            )
-    try:
-        pin.buildModelFromXML(urdf_xml)
-    except (RuntimeError, ValueError) as exc:  # pinocchio states its reason in the message
-        raise InvalidJob(FIELD, f"pinocchio cannot read this URDF: {exc}") from None
-
-    joints = _parse_joints(root)
     path: list[_Joint] = []
+    seen = {tip_link}
     link = tip_link
     while link != base_link:
         if link not in joints:
@@ -219,7 +184,45 @@ def load_urdf_robot(
         j = joints[link]
         path.append(j)
         link = j.parent
+        if link in seen:
+            raise InvalidJob(
+                FIELD,
+                f"no chain from '{base_link}' to '{tip_link}': the parent joints from "
+                f"'{tip_link}' come back to '{link}', a cycle; a URDF must be a tree",
+            )
+        seen.add(link)
     path.reverse()
+    return path
+
+
+def load_urdf_robot(
+    urdf_xml: str,
+    base_link: str = "base_link",
+    tip_link: str = "tool0",
+    robot_id: str = "custom",
+    max_bytes: int = 2_000_000,
+) -> RobotModel:
+    """Build a :class:`RobotModel` from URDF text for the chain ``base_link`` -> ``tip_link``.
+
+    The text is checked by :func:`engine.robots.urdf_bounds.check_urdf` first (size, entity
+    declarations, XML nesting, link / joint counts, tree shape and depth, ``tip_link`` below
+    ``base_link``), then read by pinocchio, then walked from ``tip_link`` up to ``base_link``.
+
+    Raises:
+        InvalidJob: field ``robot.urdf``, when the text is too large, not XML, beyond the bounds
+            of :mod:`engine.robots.urdf_bounds`, not a URDF pinocchio accepts, names a link that
+            does not exist (the message lists the links), has no path between the links, has a
+            prismatic / planar / floating joint on it, or does not have 6 or 7 revolute joints
+            on it.
+    """
+    checked = check_urdf(urdf_xml, base_link, tip_link, max_bytes)
+    root, links = checked.root, checked.links
+    try:
+        pin.buildModelFromXML(urdf_xml)
+    except (RuntimeError, ValueError) as exc:  # pinocchio states its reason in the message
+        raise InvalidJob(FIELD, f"pinocchio cannot read this URDF: {exc}") from None
+
+    path = _chain(_parse_joints(root), base_link, tip_link)
     bad = [
         f"{j.name} ({j.type})" for j in path if j.type not in ("revolute", "continuous", "fixed")
     ]

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import time
 from pathlib import Path
 
 import numpy as np
@@ -13,6 +14,14 @@ from engine.errors import InvalidJob
 from engine.kinematics.numerical import NumericalIKSolver
 from engine.robots.catalog import load_robot
 from engine.robots.urdf import load_urdf_robot
+from engine.robots.urdf_bounds import (
+    FIELD,
+    MAX_JOINTS,
+    MAX_LINKS,
+    MAX_TREE_DEPTH,
+    MAX_XML_DEPTH,
+    MAX_XML_ELEMENTS,
+)
 from engine.transforms import matrix_to_rpy, pose_error
 from schemas.job import parse_job
 
@@ -241,3 +250,217 @@ def test_batched_ik_of_a_urdf_arm_solves_its_paths_and_survives_bad_poses() -> N
     assert ok[good].mean() > 0.9 and np.all(residual[ok] == 0.0)
     dp, dr = pose_error(ur5.chain.forward(np.where(ok[..., None], q, 0.0)), T)
     assert dp[ok].max() < 1e-10 and dr[ok].max() < 1e-10
+
+
+# ------------------------------------------------------------ bounds before pinocchio reads it
+
+
+def tree_urdf(
+    links: list[str], joints: list[tuple[str, str, str]], extra: str = "", name: str = "t"
+) -> str:
+    """A URDF of bare links and fixed joints given as (joint name, parent link, child link)."""
+    parts = [f'<robot name="{name}">']
+    parts += [f'<link name="{link}"/>' for link in links]
+    parts += [
+        f'<joint name="{j}" type="fixed"><parent link="{p}"/><child link="{c}"/></joint>'
+        for j, p, c in joints
+    ]
+    return "\n".join([*parts, extra, "</robot>"])
+
+
+def chain_urdf(n_joints: int) -> str:
+    """Links l0 .. l<n> joined by n fixed joints, l0 the root."""
+    links = [f"l{i}" for i in range(n_joints + 1)]
+    return tree_urdf(links, [(f"j{i}", f"l{i}", f"l{i + 1}") for i in range(n_joints)])
+
+
+def refusal(urdf: str, base_link: str = "base_link", tip_link: str = "tool0") -> str:
+    """The message of the InvalidJob that load_urdf_robot raises, within a second."""
+    t0 = time.perf_counter()
+    with pytest.raises(InvalidJob) as err:
+        load_urdf_robot(urdf, base_link, tip_link)
+    assert time.perf_counter() - t0 < 1.0
+    assert err.value.field == FIELD
+    return err.value.message
+
+
+def test_the_limits_sit_well_under_what_pinocchio_survives() -> None:
+    # 3,000 chained links pass pinocchio's recursive parser; 5,000 overflow its stack.
+    assert MAX_LINKS <= 1000 and MAX_JOINTS <= 1000 and MAX_TREE_DEPTH <= MAX_LINKS
+
+
+def test_a_chain_of_5000_links_is_refused_quickly_before_pinocchio() -> None:
+    urdf = chain_urdf(5000)
+    assert len(urdf) > 400_000
+    assert refusal(urdf, "l0", "l5000") == (
+        f"the URDF has 5001 links; at most {MAX_LINKS} are accepted"
+    )
+
+
+def test_a_cycle_off_the_root_is_refused_quickly() -> None:
+    """pinocchio accepts a -> b -> a beside the root; the parent walk would never end."""
+    urdf = tree_urdf(["base_link", "a", "b"], [("ab", "a", "b"), ("ba", "b", "a")], name="cycle")
+    message = refusal(urdf, "base_link", "a")
+    assert "cycle of 2 links" in message and "must be a tree" in message
+
+
+def test_the_parent_walk_ends_on_a_cycle_whatever_came_before() -> None:
+    from engine.robots.urdf import _chain, _Joint
+
+    def joint(name: str, parent: str, child: str) -> _Joint:
+        return _Joint(name, "fixed", parent, child, np.eye(4), np.array([0.0, 0, 1]), 0, 0, 1)
+
+    joints = {"b": joint("ab", "a", "b"), "a": joint("ba", "b", "a")}
+    with pytest.raises(InvalidJob, match="come back to 'a', a cycle"):
+        _chain(joints, "base_link", "a")
+
+
+@pytest.mark.parametrize(
+    ("urdf", "base", "tip", "expected"),
+    [
+        pytest.param(
+            tree_urdf(
+                ["base_link", "tool0"],
+                [(f"j{i}", "base_link", "tool0") for i in range(MAX_JOINTS + 1)],
+            ),
+            "base_link",
+            "tool0",
+            f"the URDF has {MAX_JOINTS + 1} joints; at most {MAX_JOINTS} are accepted",
+            id="joints",
+        ),
+        pytest.param(
+            chain_urdf(MAX_TREE_DEPTH + 1),
+            "l0",
+            "l1",
+            f"the kinematic tree is {MAX_TREE_DEPTH + 1} joints deep (from root 'l0' to link "
+            f"'l{MAX_TREE_DEPTH + 1}'); at most {MAX_TREE_DEPTH} are accepted",
+            id="tree-depth",
+        ),
+        pytest.param(
+            tree_urdf(["base_link"], [], extra="<a>" * 100 + "</a>" * 100),
+            "base_link",
+            "base_link",
+            f"the URDF nests elements more than {MAX_XML_DEPTH} deep (at <a>); at most "
+            f"{MAX_XML_DEPTH} levels are accepted",
+            id="xml-depth",
+        ),
+        pytest.param(
+            tree_urdf(["base_link"], [], extra="<material/>" * MAX_XML_ELEMENTS),
+            "base_link",
+            "base_link",
+            f"the URDF has more than {MAX_XML_ELEMENTS} XML elements; at most "
+            f"{MAX_XML_ELEMENTS} are accepted",
+            id="xml-elements",
+        ),
+        pytest.param(
+            tree_urdf(["base_link", "a", "a"], [("j", "base_link", "a")]),
+            "base_link",
+            "a",
+            "link name 'a' is used by 2 links; link names must be unique",
+            id="duplicate-link",
+        ),
+        pytest.param(
+            tree_urdf(["base_link", "a", "b"], [("j", "base_link", "a"), ("j", "a", "b")]),
+            "base_link",
+            "b",
+            "joint name 'j' is used by 2 joints; joint names must be unique",
+            id="duplicate-joint",
+        ),
+        pytest.param(
+            tree_urdf(["base_link", ""], []),
+            "base_link",
+            "base_link",
+            "<link> number 2 has no name attribute; every link needs a name",
+            id="unnamed-link",
+        ),
+        pytest.param(
+            tree_urdf(["base_link", "a"], [("j", "base_link", "ghost")]),
+            "base_link",
+            "a",
+            "joint 'j' has child link 'ghost', which is not defined; the URDF defines 2 links: "
+            "'a', 'base_link'",
+            id="missing-child",
+        ),
+        pytest.param(
+            tree_urdf(["base_link", "a"], [("j", "nowhere", "a")]),
+            "base_link",
+            "a",
+            "joint 'j' has parent link 'nowhere', which is not defined; the URDF defines 2 "
+            "links: 'a', 'base_link'",
+            id="missing-parent",
+        ),
+        pytest.param(
+            '<robot name="r"><link name="base_link"/><link name="a"/>'
+            '<joint name="j" type="fixed"><child link="a"/></joint></robot>',
+            "base_link",
+            "a",
+            "joint 'j' lacks <parent link=...>",
+            id="no-parent-element",
+        ),
+        pytest.param(
+            tree_urdf(
+                ["base_link", "a", "b"],
+                [("ja", "base_link", "a"), ("jb", "base_link", "b"), ("again", "a", "b")],
+            ),
+            "base_link",
+            "b",
+            "link 'b' is the child of two joints, 'jb' and 'again'; in a URDF (a tree) each link "
+            "has at most one parent joint",
+            id="second-parent",
+        ),
+        pytest.param(
+            tree_urdf(["base_link", "a"], [("loop", "a", "a")]),
+            "base_link",
+            "a",
+            "the joints form a cycle of 1 link ('a' -> 'a', child to parent); a URDF must be "
+            "a tree",
+            id="self-loop",
+        ),
+        pytest.param(
+            tree_urdf(["base_link", "a", "island"], [("j", "base_link", "a")]),
+            "base_link",
+            "a",
+            "the URDF has 2 root links (links without a parent joint: 'base_link', 'island'); "
+            "a URDF is one tree with exactly one root",
+            id="two-roots",
+        ),
+        pytest.param(
+            tree_urdf(
+                ["base_link", "a", "b"], [("ja", "base_link", "a"), ("jb", "base_link", "b")]
+            ),
+            "a",
+            "b",
+            "no chain from 'a' to 'b': walking from 'b' to its parents ends at 'base_link' "
+            "without passing 'a'; tip_link must be reachable from base_link along parent -> "
+            "child joints",
+            id="tip-not-below-base",
+        ),
+    ],
+)
+def test_each_bound_is_refused_with_what_is_wrong_and_the_limit(
+    urdf: str, base: str, tip: str, expected: str
+) -> None:
+    assert refusal(urdf, base, tip) == expected
+
+
+def test_a_long_list_of_links_is_shortened_in_messages() -> None:
+    urdf = chain_urdf(60)
+    message = refusal(urdf, "l0", "tool0")
+    assert message.startswith("tip_link 'tool0' not found; links are 'l0', 'l1', 'l10'")
+    assert message.endswith("and 41 more")
+
+
+def test_a_urdf_within_the_bounds_still_loads() -> None:
+    """A UR5 with 200 extra fixed frames hanging off its base and a 40-link sensor chain."""
+    extra = "\n".join(
+        f'<link name="frame{i}"/><joint name="jf{i}" type="fixed"><parent link="base_link"/>'
+        f'<child link="frame{i}"/></joint>'
+        for i in range(200)
+    )
+    extra += "\n".join(
+        f'<link name="s{i + 1}"/><joint name="js{i}" type="fixed">'
+        f'<parent link="{"tool0" if i == 0 else f"s{i}"}"/><child link="s{i + 1}"/></joint>'
+        for i in range(40)
+    )
+    robot = load_urdf_robot(ur5_urdf(extra_joint=extra))
+    assert robot.n_joints == 6
