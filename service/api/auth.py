@@ -187,12 +187,14 @@ def bearer_key(authorization: str) -> str:
     )
 
 
-def authenticated_tenant(
+async def authenticated_tenant(
     request: Request,
     api_key: Annotated[str | None, Security(api_key_header)] = None,
     authorization: Annotated[str | None, Security(bearer_header)] = None,
 ) -> str:
-    """The tenant of the request (rules in the module docstring).
+    """The tenant of the request (rules in the module docstring). A coroutine, though it
+    never waits: FastAPI runs a plain function dependency on its thread pool, and that hop
+    cost more than the whole check.
 
     Raises:
         ProblemError: 401 when keys are configured and the key is missing, wrong, sent twice

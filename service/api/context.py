@@ -39,8 +39,8 @@ class ServiceContext:
     sandbox: DocumentSandbox
 
 
-def service_context(request: Request) -> ServiceContext:
-    """The context of the app serving ``request``."""
+async def service_context(request: Request) -> ServiceContext:
+    """The context of the app serving ``request`` (a coroutine: no thread-pool hop)."""
     ctx: ServiceContext = request.app.state.cellplace
     return ctx
 

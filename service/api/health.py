@@ -27,8 +27,8 @@ PROMETHEUS_MEDIA_TYPE = "text/plain; version=0.0.4; charset=utf-8"
     response_model=Health,
 )
 async def healthz() -> Health:
-    """Always 200 while the process serves requests; checks nothing else (and needs no thread
-    of the request pool, so it answers while every one is busy)."""
+    """Always 200 while the process serves requests; checks nothing else, and answers even
+    while every request thread is busy."""
     return Health()
 
 
@@ -44,7 +44,7 @@ async def healthz() -> Health:
 async def readyz(ctx: Context) -> Readiness:
     """200 when the store answers and, if this service runs local workers, at least one is
     alive; else a 503 problem saying which. Answers within 2 s whatever the database does: the
-    ping runs on a thread of the store's own and is given :data:`READY_TIMEOUT_S`."""
+    store's ping is given 1.5 s."""
     try:
         database = await asyncio.wait_for(
             asyncio.shield(asyncio.wrap_future(ctx.store.ping_future())), READY_TIMEOUT_S

@@ -4,7 +4,7 @@ a 415 problem (rather than FastAPI's default of trying to read it and failing va
 from __future__ import annotations
 
 import email.message
-from collections.abc import Callable
+from collections.abc import Callable, Coroutine
 
 from fastapi import Request
 
@@ -30,8 +30,10 @@ def _is_multipart_form(header: str) -> bool:
     return _media_type(header) == ("multipart", "form-data")
 
 
-def _requirement(name: str, accepts: Callable[[str], bool]) -> Callable[[Request], None]:
-    def require(request: Request) -> None:
+def _requirement(
+    name: str, accepts: Callable[[str], bool]
+) -> Callable[[Request], Coroutine[None, None, None]]:
+    async def require(request: Request) -> None:  # a coroutine: no thread-pool hop
         header = request.headers.get("content-type")
         if header is None or not accepts(header):
             got = f"Content-Type '{header}'" if header else "no Content-Type"

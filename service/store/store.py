@@ -40,7 +40,9 @@ from typing import Any
 
 from sqlalchemy import (
     ColumnElement,
+    Select,
     and_,
+    bindparam,
     case,
     delete,
     event,
@@ -294,6 +296,17 @@ def _configure_sqlite(engine: Engine, *, in_memory: bool) -> None:
         connection.exec_driver_sql("BEGIN IMMEDIATE" if writes else "BEGIN")
 
 
+def _job_by_id(columns: Any) -> Select[Any]:
+    return select(*columns).where(
+        jobs.c.tenant == bindparam("tenant"), jobs.c.id == bindparam("job_id")
+    )
+
+
+#: A tenant's job by id, with and without its document (:meth:`Store.get_job`).
+_GET_JOB = _job_by_id(jobs.c)
+_GET_JOB_STATUS = _job_by_id(_STATUS_COLUMNS)
+
+
 class Store:
     """Durable store of the service (see the module docstring)."""
 
@@ -502,8 +515,15 @@ class Store:
 
     def get_job(self, tenant: str, job_id: str, *, with_spec: bool = True) -> JobRecord | None:
         """The job, or None when this tenant has no job of that id; ``with_spec=False`` leaves
-        the job document out (``spec`` None): what a status poll reads."""
-        return self._first_job((jobs.c.tenant == tenant) & (jobs.c.id == job_id), with_spec)
+        the job document out (``spec`` None): what a status poll reads.
+
+        The statements are built once (:data:`_GET_JOB`): building a 28-column select and its
+        cache key cost about 0.9 ms of the 1.3 ms a poll's read took; a prebuilt statement
+        memoizes its key, so a poll pays for the query alone."""
+        query = _GET_JOB if with_spec else _GET_JOB_STATUS
+        with self._transaction(writes=False) as connection:
+            row = connection.execute(query, {"tenant": tenant, "job_id": job_id}).mappings().first()
+        return None if row is None else _job_record(row)
 
     def list_jobs(
         self,
