@@ -88,12 +88,11 @@ def inspect_mesh(args: dict[str, Any], blob: bytes | None) -> dict[str, Any]:
         field=str(args.get("field", "file")),
     )
     lo, hi = mesh.bounds
-    warnings = getattr(mesh, "warnings", None)
     return {
         "triangles": mesh.triangle_count,
         "bbox_min": [float(v) for v in lo],
         "bbox_max": [float(v) for v in hi],
-        "warnings": list(warnings() if callable(warnings) else warnings or []),
+        "warnings": list(mesh.warnings()),
     }
 
 

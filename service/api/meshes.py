@@ -146,6 +146,7 @@ def upload_mesh(
         triangles=int(info["triangles"]),
         bbox_min=(float(lo[0]), float(lo[1]), float(lo[2])),
         bbox_max=(float(hi[0]), float(hi[1]), float(hi[2])),
+        warnings=[str(w) for w in info.get("warnings", [])],
     )
     response.status_code = 201 if created else 200
     response.headers["Location"] = f"{root_path(request)}/v1/meshes/{record.id}"

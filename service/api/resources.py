@@ -284,6 +284,12 @@ class MeshResource(BaseModel):
     bbox: BoundingBox = Field(description="Bounding box, converted to metres.")
     size_bytes: int = Field(ge=0, description="Size of the uploaded file, bytes.")
     created_at: datetime = Field(description="When it was first uploaded (UTC).")
+    warnings: list[str] = Field(
+        default_factory=list,
+        description="What the parse noticed that a job should know: e.g. a flat part (no "
+        "inside; collision checking sees only its surface). Jobs with the mesh repeat them in "
+        "their result's `warnings`.",
+    )
 
 
 def mesh_resource(record: MeshRecord) -> MeshResource:
@@ -297,6 +303,7 @@ def mesh_resource(record: MeshRecord) -> MeshResource:
         bbox=BoundingBox(min=list(record.bbox_min), max=list(record.bbox_max)),
         size_bytes=record.size_bytes,
         created_at=_aware(record.created_at),  # type: ignore[arg-type]
+        warnings=list(record.warnings),
     )
 
 

@@ -87,6 +87,7 @@ class MeshRecord:
     bbox_max: tuple[float, float, float]
     size_bytes: int
     created_at: datetime
+    warnings: tuple[str, ...] = ()
 
 
 @dataclass(frozen=True)

@@ -32,7 +32,7 @@ import secrets
 import threading
 import time
 import weakref
-from collections.abc import Iterator, Mapping
+from collections.abc import Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from datetime import datetime, timedelta
 from pathlib import Path
@@ -255,6 +255,7 @@ def _mesh_record(row: Mapping[Any, Any]) -> MeshRecord:
         bbox_max=tuple(bbox["max"]),
         size_bytes=row["size_bytes"],
         created_at=row["created_at"],
+        warnings=tuple(row.get("warnings") or ()),
     )
 
 
@@ -902,8 +903,10 @@ class Store:
         triangles: int,
         bbox_min: tuple[float, float, float],
         bbox_max: tuple[float, float, float],
+        warnings: Sequence[str] = (),
     ) -> tuple[MeshRecord, bool]:
-        """Store mesh bytes (already parsed and checked by the caller); same bytes, same id
+        """Store mesh bytes (already parsed and checked by the caller, with the ``warnings``
+        of that parse); same bytes, same id
         (``mesh_`` + the first 32 hex digits of their sha256). Returns (mesh, created).
 
         The bytes decide the id: a second upload of the same bytes returns the first record,
@@ -926,6 +929,7 @@ class Store:
             "size_bytes": len(data),
             "data": bytes(data),
             "created_at": utcnow(),
+            "warnings": [str(w) for w in warnings],
         }
         try:
             with self._transaction(writes=True) as connection:

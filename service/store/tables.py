@@ -161,6 +161,7 @@ meshes = Table(
     Column("size_bytes", Integer, nullable=False),
     Column("data", LargeBinary, nullable=False),
     Column("created_at", UTCDateTime, nullable=False),
+    Column("warnings", JSONText, nullable=True, comment="JSON list of strings"),
     PrimaryKeyConstraint("tenant", "id", name="pk_meshes"),
 )
 

@@ -149,3 +149,25 @@ def test_a_job_can_name_an_uploaded_mesh(client: TestClient, store: Store) -> No
     claim = store.claim_next("test-worker", lease_s=30.0, max_attempts=3)
     assert claim is not None and claim.job.spec["part"]["mesh_id"] == mesh["id"]
     assert store.mesh_bytes(claim.job.tenant, mesh["id"]) == binary_stl()
+
+
+def test_a_flat_part_is_stored_with_a_warning_and_a_solid_one_without(client: TestClient) -> None:
+    solid = upload(client, binary_stl())
+    assert solid.status_code == 201 and solid.json()["warnings"] == []
+    # A sheet: one square of two triangles, no thickness at all.
+    sheet = (
+        b"solid sheet\n"
+        + b"".join(
+            b"facet normal 0 0 1\nouter loop\n"
+            + b"".join(b"vertex %g %g 0\n" % v for v in tri)
+            + b"endloop\nendfacet\n"
+            for tri in (((0, 0), (100, 0), (100, 100)), ((0, 0), (100, 100), (0, 100)))
+        )
+        + b"endsolid sheet\n"
+    )
+    flat = upload(client, sheet, "sheet.stl")
+    assert flat.status_code == 201, flat.text
+    (warning,) = flat.json()["warnings"]
+    assert "flat" in warning
+    again = client.get(f"/v1/meshes/{flat.json()['id']}")
+    assert again.json()["warnings"] == [warning]

@@ -1,0 +1,30 @@
+"""Meshes keep the warnings of their parse (a flat part, say).
+
+Revision ID: 0002
+Revises: 0001
+Create Date: 2026-12-16
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import sqlalchemy as sa
+from alembic import op
+
+revision: str = "0002"
+down_revision: str | None = "0001"
+branch_labels: str | Sequence[str] | None = None
+depends_on: str | Sequence[str] | None = None
+
+
+def upgrade() -> None:
+    with op.batch_alter_table("meshes") as batch:
+        batch.add_column(
+            sa.Column("warnings", sa.Text(), nullable=True, comment="JSON list of strings")
+        )
+
+
+def downgrade() -> None:
+    with op.batch_alter_table("meshes") as batch:
+        batch.drop_column("warnings")
