@@ -22,6 +22,7 @@ from service.api.context import ServiceContext
 from service.api.metrics import HTTPMetricsMiddleware, ServiceMetrics
 from service.api.problems import PROBLEM_MEDIA_TYPE, install_problem_handlers, problem_responses
 from service.api.resources import ProblemDetails
+from service.api.status_path import StatusFastPath
 from service.sandbox import DocumentSandbox
 from service.settings import Settings
 from service.store.store import Store
@@ -119,7 +120,9 @@ def create_app(
     install_problem_handlers(app)
     for module in (jobs, meshes, robots, health):
         app.include_router(module.router)
-    # add_middleware puts the newest outermost: metrics see the 413s of the body limit too.
+    # add_middleware puts the newest outermost: metrics see the 413s of the body limit and the
+    # status GETs the short path answers too.
+    app.add_middleware(StatusFastPath, context=app.state.cellplace)
     app.add_middleware(BodyLimitMiddleware, max_body_bytes=settings.max_body_bytes)
     app.add_middleware(HTTPMetricsMiddleware, metrics=metrics)
 

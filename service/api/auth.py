@@ -187,20 +187,13 @@ def bearer_key(authorization: str) -> str:
     )
 
 
-async def authenticated_tenant(
-    request: Request,
-    api_key: Annotated[str | None, Security(api_key_header)] = None,
-    authorization: Annotated[str | None, Security(bearer_header)] = None,
-) -> str:
-    """The tenant of the request (rules in the module docstring). A coroutine, though it
-    never waits: FastAPI runs a plain function dependency on its thread pool, and that hop
-    cost more than the whole check.
+def resolve_tenant(keyring: KeyRing, api_key: str | None, authorization: str | None) -> str:
+    """The tenant of a request that sent these headers (rules in the module docstring).
 
     Raises:
         ProblemError: 401 when keys are configured and the key is missing, wrong, sent twice
             with two values, or ``Authorization`` is not ``Bearer <key>``.
     """
-    keyring: KeyRing = request.app.state.cellplace.keyring
     if keyring.open:
         return PUBLIC_TENANT
     bearer: str | None = None
@@ -241,6 +234,22 @@ async def authenticated_tenant(
     return tenant
 
 
+async def authenticated_tenant(
+    request: Request,
+    api_key: Annotated[str | None, Security(api_key_header)] = None,
+    authorization: Annotated[str | None, Security(bearer_header)] = None,
+) -> str:
+    """The tenant of the request (:func:`resolve_tenant`). A coroutine, though it never waits:
+    FastAPI runs a plain function dependency on its thread pool, and that hop cost more than
+    the whole check.
+
+    Raises:
+        ProblemError: 401 (see :func:`resolve_tenant`).
+    """
+    keyring: KeyRing = request.app.state.cellplace.keyring
+    return resolve_tenant(keyring, api_key, authorization)
+
+
 #: A route parameter that is the authenticated tenant id.
 Tenant = Annotated[str, Depends(authenticated_tenant)]
 
@@ -259,5 +268,6 @@ __all__ = [
     "authenticated_tenant",
     "bearer_header",
     "bearer_key",
+    "resolve_tenant",
     "tenant_of_key",
 ]

@@ -4,14 +4,16 @@ nothing."""
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Annotated
 
 from fastapi import Depends, Request
 
 from service.api.auth import KeyRing
 from service.api.metrics import ServiceMetrics
+from service.outage import OutageLog
 from service.sandbox import DocumentSandbox
 from service.settings import Settings
 from service.store.store import Store
@@ -29,6 +31,8 @@ class ServiceContext:
         workers_alive: live local worker processes, for /readyz; None when this process does not
             manage workers.
         sandbox: where URDFs and meshes are parsed (:mod:`service.sandbox`).
+        store_outage: logs one line when the store stops answering requests, one when it is
+            back (:mod:`service.outage`).
     """
 
     settings: Settings
@@ -37,6 +41,9 @@ class ServiceContext:
     metrics: ServiceMetrics
     workers_alive: Callable[[], int] | None
     sandbox: DocumentSandbox
+    store_outage: OutageLog = field(
+        default_factory=lambda: OutageLog(logging.getLogger("cellplace.api"), "the store")
+    )
 
 
 async def service_context(request: Request) -> ServiceContext:

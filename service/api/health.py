@@ -51,6 +51,8 @@ async def readyz(ctx: Context) -> Readiness:
         )
     except TimeoutError:
         database = False
+    if database:
+        ctx.store_outage.succeeded()
     workers = ctx.workers_alive() if ctx.workers_alive is not None else None
     failing = []
     if not database:

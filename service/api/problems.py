@@ -377,18 +377,20 @@ async def _on_validation_error(request: Request, exc: Exception) -> Response:
     return problem_response(request, invalid_input(errors, what=body_name(model)))
 
 
-async def _on_store_unavailable(request: Request, exc: Exception) -> Response:
-    log.warning("store unavailable: %s", exc)
-    return problem_response(
-        request,
-        ProblemError(
-            503,
-            "the job store is not reachable right now; retry shortly",
-            slug="store-unavailable",
-            title="Store unavailable",
-            headers={"Retry-After": "1"},
-        ),
+def store_unavailable() -> ProblemError:
+    """The 503 problem of a request the store could not answer (down, or past its time-out)."""
+    return ProblemError(
+        503,
+        "the job store is not reachable right now; retry shortly",
+        slug="store-unavailable",
+        title="Store unavailable",
+        headers={"Retry-After": "1"},
     )
+
+
+async def _on_store_unavailable(request: Request, exc: Exception) -> Response:
+    request.app.state.cellplace.store_outage.failed(exc, f"{request.method} {request.url.path}")
+    return problem_response(request, store_unavailable())
 
 
 async def _on_bug(request: Request, exc: Exception) -> Response:
@@ -434,4 +436,5 @@ __all__ = [
     "problem_responses",
     "problem_type",
     "request_field_errors",
+    "store_unavailable",
 ]

@@ -13,6 +13,7 @@ from typing import Any
 
 import pytest
 from fastapi.testclient import TestClient
+from pydantic import SecretStr
 
 from engine import solve_job
 from schemas.job import EXAMPLE_JOB, parse_job
@@ -324,3 +325,49 @@ def test_json_types_are_strict_as_the_schema_says(client: TestClient) -> None:
     doc = job_doc()
     doc["path"]["frames"][0]["position"] = [0, 0, 0]  # integers are numbers
     assert client.post("/v1/jobs", json=doc).status_code == 202
+
+
+# ------------------------------------------------------------- the status GET's short path
+
+
+def test_the_status_short_path_answers_what_the_route_answers(
+    client: TestClient, store: Store
+) -> None:
+    """The short path (service.api.status_path) must give the bytes FastAPI's route gives;
+    a query string sends a request to the route."""
+
+    def both(job_id: str) -> None:
+        short = client.get(f"/v1/jobs/{job_id}")
+        routed = client.get(f"/v1/jobs/{job_id}", params={"via": "route"})
+        assert short.status_code == routed.status_code == 200
+        assert short.headers["content-type"] == routed.headers["content-type"]
+        assert short.content == routed.content
+
+    queued = client.post("/v1/jobs", json=job_doc(name="s\u00e9am \u2713")).json()["id"]
+    both(queued)
+    claim = store.claim_next("w", lease_s=30, max_attempts=3)
+    assert claim is not None and claim.job.id == queued
+    store.write_progress(claim.token, Progress("sumt", 1 / 3, 7, 1.0e-5))
+    both(queued)
+    store.fail(claim.token, {"type": "about:blank", "title": "x", "status": 500, "detail": "y"})
+    both(queued)
+    cancelled = client.post("/v1/jobs", json=job_doc()).json()["id"]
+    client.post(f"/v1/jobs/{cancelled}/cancel")
+    both(cancelled)
+    # What the short path does not answer 200 goes to the route, whose problems these are.
+    assert_problem(client.get("/v1/jobs/job_nope"), 404)
+    metrics = client.get("/metrics").text
+    assert 'route="/v1/jobs/{job_id}",status="200"' in metrics
+
+
+def test_the_status_short_path_keeps_the_key_rules(store: Store) -> None:
+    app = create_app(Settings(api_keys=[SecretStr("k-one"), SecretStr("k-two")]), store)
+    with TestClient(app, raise_server_exceptions=False) as keyed:
+        job_id = keyed.post("/v1/jobs", json=job_doc(), headers={"X-API-Key": "k-one"}).json()["id"]
+        assert keyed.get(f"/v1/jobs/{job_id}", headers={"X-API-Key": "k-one"}).status_code == 200
+        bearer = {"Authorization": "Bearer k-one"}
+        assert keyed.get(f"/v1/jobs/{job_id}", headers=bearer).status_code == 200
+        assert_problem(keyed.get(f"/v1/jobs/{job_id}"), 401)
+        assert_problem(keyed.get(f"/v1/jobs/{job_id}", headers={"X-API-Key": "nope"}), 401)
+        # Another tenant's job is not found, as on the route.
+        assert_problem(keyed.get(f"/v1/jobs/{job_id}", headers={"X-API-Key": "k-two"}), 404)
