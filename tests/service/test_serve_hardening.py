@@ -20,8 +20,11 @@ from typing import Any
 
 import httpx
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from schemas.job import EXAMPLE_JOB
+from tests.engine.test_untrusted_documents import MESH_FILES, urdf_documents
 from tests.service.serving import (
     START_S,
     FreezableProxy,
@@ -350,3 +353,161 @@ def test_a_database_that_stops_answering_costs_503s_not_hangs(tmp_path: Path, pg
     worker_lines = [line for line in outage if "cellplace.worker" in line]
     assert len(worker_lines) == 1, "\n".join(outage)
     assert "Traceback" not in log.split("does not answer", 1)[1]
+
+
+# ------------------------------------------- random documents never take the API down
+
+
+@st.composite
+def robot_bodies(draw: st.DrawFn) -> dict[str, Any]:
+    """A robot body: one of the engine's random URDF documents (trees with cycles, second
+    parents, junk, truncation, deep nesting), or a long chain around the parser's limits."""
+    if draw(st.integers(0, 3)) == 0:
+        n = draw(st.integers(500, 6000))
+        return {"id": "chain", "urdf": chain_urdf(n), "base_link": "l0", "tip_link": f"l{n}"}
+    urdf, base, tip = draw(urdf_documents())
+    return {"id": "random", "urdf": urdf, "base_link": base, "tip_link": tip}
+
+
+HYPOTHESIS = settings(
+    max_examples=40,
+    deadline=None,
+    suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large],
+)
+
+
+@HYPOTHESIS
+@given(robot_bodies())
+def test_random_urdfs_never_take_the_api_down(server: Server, body: dict[str, Any]) -> None:
+    probe = Probe(server)
+    try:
+        raw = json.dumps(body).encode()
+        response = probe.request(
+            "POST",
+            "/v1/robots",
+            len(raw),
+            content=raw,
+            headers={"Content-Type": "application/json"},
+        )
+        assert response.status_code in (200, 201, 409, 422, 503), response.text
+    finally:
+        probe.client.close()
+
+
+@HYPOTHESIS
+@given(MESH_FILES)
+def test_random_meshes_never_take_the_api_down(server: Server, mesh: tuple[bytes, str]) -> None:
+    data, fmt = mesh
+    probe = Probe(server)
+    try:
+        response = probe.request(
+            "POST",
+            "/v1/meshes",
+            len(data),
+            files={"file": (f"part.{fmt}", data, "application/octet-stream")},
+            data={"units": "mm"},
+        )
+        assert response.status_code in (200, 201, 422, 503), response.text
+    finally:
+        probe.client.close()
+
+
+# ----------------------------------------------------------- 6. the smaller defects
+
+
+def test_bodies_that_are_not_utf8_get_the_same_problem_on_every_json_route(probe: Probe) -> None:
+    body = '{"name": "Schwei\u00dfnaht"}'.encode("latin-1")
+    answers = []
+    for route in ("/v1/jobs", "/v1/robots"):
+        response = probe.request(
+            "POST", route, len(body), content=body, headers={"Content-Type": "application/json"}
+        )
+        refused = problem(response, 422)
+        assert "UTF-8" in refused["detail"]
+        answers.append(refused["type"])
+    assert answers[0] == answers[1]
+
+
+def test_the_openapi_robot_example_is_accepted_and_open_security_is_optional(
+    probe: Probe,
+) -> None:
+    document = probe.client.get("/openapi.json").json()
+    for path, item in document["paths"].items():
+        for operation in item.values():
+            if path.startswith("/v1/"):
+                assert {} in operation["security"], (path, operation["operationId"])
+    examples = document["components"]["schemas"]["CustomRobotIn"]["examples"]
+    assert examples
+    for example in examples:
+        raw = json.dumps(example).encode()
+        response = probe.request(
+            "POST",
+            "/v1/robots",
+            len(raw),
+            content=raw,
+            headers={"Content-Type": "application/json"},
+        )
+        assert response.status_code in (200, 201), response.text
+
+
+def test_the_413_advice_fits_the_route(probe: Probe) -> None:
+    big = b"x" * (33 * MB)
+    mesh = problem(
+        probe.request("POST", "/v1/meshes", len(big), files={"file": ("p.stl", big)}), 413
+    )
+    assert "CELLPLACE_MAX_BODY_BYTES" in mesh["detail"]
+    assert "with POST /v1/meshes" not in mesh["detail"]
+    job = problem(
+        probe.request(
+            "POST", "/v1/jobs", len(big), content=big, headers={"Content-Type": "application/json"}
+        ),
+        413,
+    )
+    assert "POST /v1/meshes" in job["detail"] and "part.mesh_id" in job["detail"]
+
+
+def test_a_flat_part_is_accepted_with_a_warning_on_the_mesh_and_the_result(
+    server: Server, probe: Probe
+) -> None:
+    sheet = (
+        b"solid sheet\n"
+        + b"".join(
+            b"facet normal 0 0 1\nouter loop\n"
+            + b"".join(b"vertex %g %g 0\n" % v for v in tri)
+            + b"endloop\nendfacet\n"
+            for tri in (
+                ((-200, -150), (200, -150), (200, 150)),
+                ((-200, -150), (200, 150), (-200, 150)),
+            )
+        )
+        + b"endsolid sheet\n"
+    )
+    uploaded = probe.request("POST", "/v1/meshes", len(sheet), files={"file": ("sheet.stl", sheet)})
+    assert uploaded.status_code in (200, 201), uploaded.text
+    assert any("flat" in w for w in uploaded.json()["warnings"])
+    job = {**EXAMPLE_JOB, "part": {"name": "sheet", "mesh_id": uploaded.json()["id"]}}
+    created = probe.client.post("/v1/jobs", json=job).json()
+    done = wait_done(probe.client, created["id"])
+    assert done["status"] == "succeeded"
+    result = probe.client.get(f"/v1/jobs/{created['id']}/result").json()
+    assert any("flat" in w for w in result["warnings"])
+
+
+def test_solve_times_are_counted_once_whichever_api_process_answers(tmp_path: Path) -> None:
+    server = Server(tmp_path / "data", 1, tmp_path / "serve.log", "--api-processes", "2")
+    with server, httpx.Client(base_url=server.url, timeout=30.0) as client:
+        assert len(server.children("service.api.server")) == 2
+        ids = [client.post("/v1/jobs", json=EXAMPLE_JOB).json()["id"] for _ in range(3)]
+        for job_id in ids:
+            assert wait_done(client, job_id)["status"] == "succeeded"
+        counts = set()
+        for _ in range(20):  # new connections: the kernel spreads them over both processes
+            with httpx.Client(base_url=server.url, timeout=30.0) as scraper:
+                text = scraper.get("/metrics").text
+            line = next(
+                line
+                for line in text.splitlines()
+                if line.startswith('cellplace_job_solve_seconds_count{outcome="succeeded"}')
+            )
+            counts.add(float(line.split()[-1]))
+        assert counts == {3.0}
