@@ -303,9 +303,7 @@ class Feeder:
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--pollers", type=int, default=200)
-    ap.add_argument(
-        "--think", type=float, default=0.5, help="seconds between a dashboard's polls"
-    )
+    ap.add_argument("--think", type=float, default=0.5, help="seconds between a dashboard's polls")
     ap.add_argument("--seconds", type=float, default=30.0, help="length of the busy phase")
     ap.add_argument("--idle-seconds", type=float, default=10.0)
     ap.add_argument("--api-processes", type=int, default=2)
