@@ -137,6 +137,18 @@ class Settings(BaseSettings):
             return [k.strip() for k in value.split(",") if k.strip()]
         return value
 
+    def configure_logging(self) -> None:
+        """Log at ``log_level`` to stderr, each line with the process's name and pid (the
+        service's processes share one terminal or journal)."""
+        import logging
+        import sys
+
+        logging.basicConfig(
+            level=self.log_level.upper(),
+            format="%(asctime)s %(levelname)s %(name)s[%(process)d] %(message)s",
+            stream=sys.stderr,
+        )
+
     def sandbox_limits(self) -> SandboxLimits:
         """The limits of the document sandbox (:mod:`service.sandbox`)."""
         from service.sandbox import SandboxLimits

@@ -38,15 +38,17 @@ import threading
 import time
 from collections.abc import Callable
 from types import FrameType
-from typing import Any, Self
+from typing import TYPE_CHECKING, Any, Self
 
 from engine.errors import InvalidJob, RobotNotFound
-from schemas.job import Job, RobotRef, parse_job
 from service.outage import OutageLog
 from service.parent_watch import follow_parent
 from service.settings import Settings
 from service.store.records import Claim, Progress
 from service.store.store import Store
+
+if TYPE_CHECKING:  # the schemas load numba and scipy: not for the supervisor, which imports us
+    from schemas.job import Job
 
 log = logging.getLogger("cellplace.worker")
 
@@ -72,6 +74,7 @@ WARM_UP_MODULES = (
     "engine.report",
     "engine.robots.catalog",
     "engine.search",
+    "schemas.job",
 )
 
 #: Base of the ``type`` URI of the problem bodies stored for failed jobs.
@@ -148,6 +151,7 @@ def resolve_robot(store: Store, tenant: str, job: Job) -> Job:
     the id. An id that is neither raises :class:`RobotNotFound` listing both kinds.
     """
     from engine.robots.catalog import robot_ids
+    from schemas.job import RobotRef
 
     robot_id = job.robot.id
     catalog = robot_ids()
@@ -191,6 +195,8 @@ def mesh_resolver(store: Store, tenant: str) -> Callable[[str], Any]:
 
 def prepare_job(store: Store, settings: Settings, claim: Claim) -> Job:
     """Parse the stored spec and apply what the service adds: custom robots, the time cap."""
+    from schemas.job import parse_job
+
     spec = claim.job.spec
     assert spec is not None, "a claim carries its job document"
     job = parse_job(spec)
@@ -504,11 +510,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
 
     settings = Settings()
-    logging.basicConfig(
-        level=settings.log_level.upper(),
-        format="%(asctime)s %(levelname)s %(name)s[%(process)d] %(message)s",
-        stream=sys.stderr,
-    )
+    settings.configure_logging()
     if settings.worker_nice and hasattr(os, "nice"):
         # Solving is batch work; the API process beside it serves people and dashboards.
         os.nice(settings.worker_nice)

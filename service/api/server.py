@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import argparse
 import gc
-import logging
 import mmap
 import os
 import socket
@@ -88,11 +87,7 @@ def main(argv: list[str] | None = None) -> int:
     from service.store.store import Store
 
     settings = Settings()
-    logging.basicConfig(
-        level=settings.log_level.upper(),
-        format="%(asctime)s %(levelname)s %(name)s[%(process)d] %(message)s",
-        stream=sys.stderr,
-    )
+    settings.configure_logging()
     sock = socket.socket(fileno=args.socket_fd)
     count = WorkerCount(args.workers_fd) if args.workers_fd is not None else None
     store = Store(settings.store_url(), timeout_s=settings.database_timeout_s)

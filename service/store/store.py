@@ -337,7 +337,11 @@ class Store:
                 # The API serves requests from a thread pool (40 threads); connections past
                 # the pool are opened, set up (WAL, timeouts) and closed per request, which
                 # showed as 50-150 ms tails with 50 pollers. Keep enough of them open.
-                kwargs.update(pool_size=SQLITE_POOL_SIZE, max_overflow=SQLITE_POOL_SIZE)
+                kwargs.update(
+                    pool_size=SQLITE_POOL_SIZE,
+                    max_overflow=SQLITE_POOL_SIZE,
+                    pool_timeout=timeout_s,
+                )
             kwargs["connect_args"] = connect_args
         elif backend == "postgresql":
             kwargs.update(pool_pre_ping=True, pool_size=5, max_overflow=15, pool_timeout=timeout_s)

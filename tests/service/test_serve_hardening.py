@@ -116,6 +116,12 @@ class Probe:
         assert self.server.api_pid() == api, "the API process was restarted"
         return response
 
+    def post_json(self, path: str, document: Any) -> httpx.Response:
+        """POST ``document`` as JSON through :meth:`request`."""
+        raw = json.dumps(document).encode()
+        headers = {"Content-Type": "application/json"}
+        return self.request("POST", path, len(raw), content=raw, headers=headers)
+
 
 @pytest.fixture
 def probe(server: Server) -> Iterator[Probe]:
@@ -151,11 +157,7 @@ def test_a_urdf_that_crashes_pinocchio_is_a_problem_not_a_dead_service(
     else:
         body = {**EXAMPLE_JOB, "robot": {"urdf": urdf, "base_link": "l0", "tip_link": "l5000"}}
         expected = "robot.urdf"
-    raw = json.dumps(body).encode()
-    response = probe.request(
-        "POST", f"/v1/{route}", len(raw), content=raw, headers={"Content-Type": "application/json"}
-    )
-    refused = problem(response, 422)
+    refused = problem(probe.post_json(f"/v1/{route}", body), 422)
     assert expected in fields(refused), refused
 
 
@@ -381,14 +383,7 @@ HYPOTHESIS = settings(
 def test_random_urdfs_never_take_the_api_down(server: Server, body: dict[str, Any]) -> None:
     probe = Probe(server)
     try:
-        raw = json.dumps(body).encode()
-        response = probe.request(
-            "POST",
-            "/v1/robots",
-            len(raw),
-            content=raw,
-            headers={"Content-Type": "application/json"},
-        )
+        response = probe.post_json("/v1/robots", body)
         assert response.status_code in (200, 201, 409, 422, 503), response.text
     finally:
         probe.client.close()
@@ -439,14 +434,7 @@ def test_the_openapi_robot_example_is_accepted_and_open_security_is_optional(
     examples = document["components"]["schemas"]["CustomRobotIn"]["examples"]
     assert examples
     for example in examples:
-        raw = json.dumps(example).encode()
-        response = probe.request(
-            "POST",
-            "/v1/robots",
-            len(raw),
-            content=raw,
-            headers={"Content-Type": "application/json"},
-        )
+        response = probe.post_json("/v1/robots", example)
         assert response.status_code in (200, 201), response.text
 
 
