@@ -1,8 +1,8 @@
 """Service benchmark: what a status GET costs the API, and dashboards at scale while jobs solve.
 
-Starts ``cellplace serve`` as a real process (fresh SQLite data directory, ``--api-processes``
-API processes, ``--workers`` local workers; by default what ``serve`` itself would start on this
-machine, cores - 1 workers), then:
+For each count in ``--api-processes`` (default 1 and 2), one after the other, starts ``cellplace
+serve`` as a real process (fresh SQLite data directory, that many API processes, ``--workers``
+local workers; by default what ``serve`` itself would start on this machine, cores - 1), then:
 
 1. **cost**: ``--cost-requests`` status GETs one after another on one keep-alive connection,
    no job running; the API processes' CPU time (user + system, from /proc) per GET is the
@@ -26,7 +26,7 @@ workers solve.
 
 Writes the "service" section of ``bench/RESULTS.md`` (``--no-write`` to skip).
 
-Usage: ``python3 bench/service_latency.py [--pollers 200] [--api-processes 2] [--seconds 30]``
+Usage: ``python3 bench/service_latency.py [--pollers 200] [--api-processes 1 2] [--seconds 30]``
 """
 
 from __future__ import annotations
@@ -300,57 +300,42 @@ class Feeder:
 # ----------------------------------------------------------------------------------- main
 
 
-def main(argv: list[str] | None = None) -> None:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--pollers", type=int, default=200)
-    ap.add_argument("--think", type=float, default=0.5, help="seconds between a dashboard's polls")
-    ap.add_argument("--seconds", type=float, default=30.0, help="length of the busy phase")
-    ap.add_argument("--idle-seconds", type=float, default=10.0)
-    ap.add_argument("--api-processes", type=int, default=2)
-    ap.add_argument(
-        "--workers", type=int, default=max(1, (os.cpu_count() or 2) - 1), help="default: cores - 1"
-    )
-    ap.add_argument("--rounds", type=int, default=2, help="suite submissions, throughput phase")
-    ap.add_argument("--cost-requests", type=int, default=3000)
-    ap.add_argument("--no-write", action="store_true")
-    args = ap.parse_args(argv)
-    # The client is the instrument: bench.common imports the engine (~100 000 objects), and a
-    # full collection of that heap in the client (about 50 ms) would read as server latency.
-    gc.collect()
-    gc.freeze()
+@dataclass
+class Run:
+    """What one configuration (a number of API processes) measured."""
 
+    api_processes: int
+    jobs: int
+    jobs_per_minute: float
+    cost: Latency
+    cpu_ms: float
+    idle: Latency
+    busy: Latency
+    busy_jobs_per_minute: float
+
+
+def measure(args: argparse.Namespace, api_processes: int) -> Run:
+    """Start a server with ``api_processes`` API processes and run the four phases on it."""
     with tempfile.TemporaryDirectory(prefix="cellplace-bench-") as tmp:
         port = free_port()
         url = f"http://127.0.0.1:{port}"
-        server = start_server(Path(tmp), port, args.workers, args.api_processes)
+        server = start_server(Path(tmp), port, args.workers, api_processes)
         try:
             pids = api_pids(server.pid)
             with httpx.Client(base_url=url, timeout=30.0) as client:
-                print(
-                    f"server up at {url}: {len(pids)} API processes, {args.workers} workers",
-                    flush=True,
-                )
+                print(f"server up: {len(pids)} API processes, {args.workers} workers", flush=True)
                 t0 = time.perf_counter()
                 ids = submit_suite(client, args.rounds)
                 st = wait_all(client, ids)
                 wall = time.perf_counter() - t0
                 ok = sum(s == "succeeded" for s in st.values())
-                jpm = 60.0 * len(ids) / wall
                 print(f"throughput: {len(ids)} jobs ({ok} succeeded) in {wall:.1f} s", flush=True)
                 paths = [f"/v1/jobs/{i}" for i in ids]
                 cost = asyncio.run(sequential_cost(port, paths[0], args.cost_requests, pids))
                 cpu_ms = 1e3 * cost.seconds / max(1, len(cost.samples))
-                print(
-                    f"cost: {cpu_ms:.2f} ms API CPU per GET; latency p50 "
-                    f"{cost.pct(50) * 1e3:.2f} ms, p99 {cost.pct(99) * 1e3:.2f} ms",
-                    flush=True,
-                )
+                print(f"cost: {cpu_ms:.2f} ms API CPU per GET", flush=True)
                 idle = asyncio.run(poll(port, paths, args.pollers, args.think, args.idle_seconds))
-                print(
-                    f"idle: p50 {idle.pct(50) * 1e3:.1f} ms, p99 {idle.pct(99) * 1e3:.1f} ms, "
-                    f"{idle.rate:.0f} req/s, {idle.errors} errors",
-                    flush=True,
-                )
+                print(f"idle: p99 {idle.pct(99) * 1e3:.1f} ms", flush=True)
                 with Feeder(url, low=4 * args.workers) as feeder:
                     done_before = feeder.finished(client)
                     busy = asyncio.run(poll(port, paths, args.pollers, args.think, args.seconds))
@@ -368,6 +353,34 @@ def main(argv: list[str] | None = None) -> None:
                 server.wait(timeout=60)
             except subprocess.TimeoutExpired:
                 server.kill()
+    return Run(api_processes, len(ids), 60.0 * len(ids) / wall, cost, cpu_ms, idle, busy, busy_jpm)
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--pollers", type=int, default=200)
+    ap.add_argument("--think", type=float, default=0.5, help="seconds between a dashboard's polls")
+    ap.add_argument("--seconds", type=float, default=30.0, help="length of the busy phase")
+    ap.add_argument("--idle-seconds", type=float, default=10.0)
+    ap.add_argument(
+        "--api-processes",
+        type=int,
+        nargs="+",
+        default=[1, 2],
+        help="API process counts to measure, one server each (default: 1 2)",
+    )
+    ap.add_argument(
+        "--workers", type=int, default=max(1, (os.cpu_count() or 2) - 1), help="default: cores - 1"
+    )
+    ap.add_argument("--rounds", type=int, default=2, help="suite submissions, throughput phase")
+    ap.add_argument("--cost-requests", type=int, default=3000)
+    ap.add_argument("--no-write", action="store_true")
+    args = ap.parse_args(argv)
+    # The client is the instrument: bench.common imports the engine (~100 000 objects), and a
+    # full collection of that heap in the client (about 50 ms) would read as server latency.
+    gc.collect()
+    gc.freeze()
+    runs = [measure(args, n) for n in args.api_processes]
 
     if args.no_write:
         return
@@ -381,21 +394,43 @@ def main(argv: list[str] | None = None) -> None:
         return f"{x * 1e3:.1f}"
 
     offered = args.pollers / args.think
+    cost_rows = "\n".join(
+        f"| {r.api_processes} | {len(r.cost.samples)} | {r.cpu_ms:.2f} | {ms(r.cost.pct(50))} | "
+        f"{ms(r.cost.pct(99))} |"
+        for r in runs
+    )
+    poll_rows = []
+    for r in runs:
+        for name, lat, jpm in (
+            (f"idle, {args.idle_seconds:g} s", r.idle, "-"),
+            (f"busy, {args.seconds:g} s, suite solving", r.busy, f"{r.busy_jobs_per_minute:.1f}"),
+        ):
+            poll_rows.append(
+                f"| {r.api_processes} | {name} | {offered:.0f} | {lat.rate:.0f} | "
+                f"{ms(lat.pct(50))} | {ms(lat.pct(99))} | {ms(lat.worst)} | {lat.errors} | {jpm} |"
+            )
+    suite = ", ".join(f"{r.jobs_per_minute:.1f} ({r.api_processes} API)" for r in runs)
+    poll_table = "\n".join(poll_rows)
     text = f"""## Service: status polls at scale, and throughput
 
 - Date: {now}; commit {head}; command `{cmd.strip()}`
-- `cellplace serve` on SQLite with {args.api_processes} API processes and {args.workers} worker
-  process(es) on this {os.cpu_count()}-core machine (shared with other work); the client is one
-  asyncio process on the same machine (raw HTTP/1.1 keep-alive). Latency is client-side.
-- **Cost of a status GET** (`GET /v1/jobs/{{id}}`, {len(cost.samples)} sequential requests on
-  one connection, no job running): **{cpu_ms:.2f} ms of API CPU** per request (user + system,
-  all API processes, from /proc); latency p50 {ms(cost.pct(50))} ms, p99 {ms(cost.pct(99))} ms.
+- `cellplace serve` on SQLite with {args.workers} worker process(es) on this
+  {os.cpu_count()}-core machine (shared with other work), one server per API-process count,
+  one after the other in this run; the client is one asyncio process on the same machine (raw
+  HTTP/1.1 keep-alive). Latency is client-side, send to last byte.
+- **Cost of a status GET** (`GET /v1/jobs/{{id}}` on one connection, one request after the
+  other, no job running): API CPU per request (user + system of all API processes, /proc).
 
-| phase | pollers | offered req/s | served req/s | p50 ms | p99 ms | max ms | errors | jobs/min |
+| API processes | requests | API CPU ms / GET | p50 ms | p99 ms |
+|---|---|---|---|---|
+{cost_rows}
+
+- **Dashboards**: {args.pollers} pollers, each `GET /v1/jobs/{{id}}` every {args.think:g} s; busy:
+  the bench suite resubmitted so the workers never idle. The suite alone ran at {suite} jobs/min.
+
+| API processes | phase | offered req/s | served req/s | p50 ms | p99 ms | max ms | errors | jobs/min |
 |---|---|---|---|---|---|---|---|---|
-| suite alone ({len(ids)} jobs) | - | - | - | - | - | - | - | {jpm:.1f} |
-| idle, {args.idle_seconds:g} s | {args.pollers} | {offered:.0f} | {idle.rate:.0f} | {ms(idle.pct(50))} | {ms(idle.pct(99))} | {ms(idle.worst)} | {idle.errors} | - |
-| busy, {args.seconds:g} s, suite solving | {args.pollers} | {offered:.0f} | {busy.rate:.0f} | {ms(busy.pct(50))} | {ms(busy.pct(99))} | {ms(busy.worst)} | {busy.errors} | {busy_jpm:.1f} |
+{poll_table}
 
 Target (issue 10): p99 under 100 ms and zero errors for {args.pollers} pollers every
 {args.think:g} s while the workers solve.

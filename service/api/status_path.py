@@ -8,11 +8,12 @@ and serialising it. This ASGI middleware answers the common case itself:
 
 * only ``GET`` of exactly ``/v1/jobs/{job_id}`` (under the app's root path), no query string;
 * the tenant from the same headers by the same rules (:func:`service.api.auth.resolve_tenant`);
-* the same read (:meth:`Store.get_job` without the document) and the same resource
-  (:func:`job_resource`, serialised by pydantic straight to JSON, as FastAPI does). On PostgreSQL the
-  read runs on a worker thread, so a slow database never stalls the event loop; on SQLite, a
-  local file whose readers never wait for writers (WAL), it runs on the loop itself: the
-  thread hop cost more than the read (0.45 of 1.0 ms, measured in process).
+* the same read (:meth:`Store.get_job` without the document), on a worker thread, and the
+  same resource (:func:`job_resource`, serialised by pydantic straight to JSON, as FastAPI
+  does). The thread is one hop, and it matters: a read on the event loop itself saves the hop
+  (0.45 ms in process) but blocks every request whenever SQLite's busy handler sleeps, which a
+  WAL reader does now and then while a worker writes progress: with one API process and 200
+  dashboards, p99 1.2 s on the loop against 60 ms on a thread, measured side by side.
 
 Everything else goes on to FastAPI untouched, and so does every request this path would not
 answer 200: a missing or wrong key, an unknown job. So there is one implementation of each
@@ -80,12 +81,9 @@ class StatusFastPath:
             return
         store = self.context.store
         try:
-            if store.backend == "sqlite":
-                record = store.get_job(tenant, job_id, with_spec=False)
-            else:
-                record = await anyio.to_thread.run_sync(
-                    lambda: store.get_job(tenant, job_id, with_spec=False)
-                )
+            record = await anyio.to_thread.run_sync(
+                lambda: store.get_job(tenant, job_id, with_spec=False)
+            )
         except (OperationalError, PoolTimeout) as exc:
             self.context.store_outage.failed(exc, f"GET {scope['path']}")
             await self._problem(scope, send, store_unavailable())
