@@ -334,6 +334,8 @@ def test_a_database_that_stops_answering_costs_503s_not_hangs(tmp_path: Path, pg
         with httpx.Client(base_url=server.url, timeout=30.0) as client:
             job = client.post("/v1/jobs", json=EXAMPLE_JOB).json()
             wait_done(client, job["id"])
+            api = server.api_pid()
+            peak = vm_hwm_bytes(api)
             proxy.freeze()
             t0 = time.monotonic()
             ready = client.get("/readyz")
@@ -347,6 +349,8 @@ def test_a_database_that_stops_answering_costs_503s_not_hangs(tmp_path: Path, pg
             proxy.thaw()
             wait_for("readiness again", lambda: client.get("/readyz").status_code == 200, 30.0)
             assert client.get(f"/v1/jobs/{job['id']}").status_code == 200
+            assert server.api_pid() == api
+            assert vm_hwm_bytes(api) - peak <= 100 * MB
     finally:
         server.kill()
         proxy.close()
