@@ -295,3 +295,17 @@ def slow_job() -> dict[str, Any]:
     doc["path"] = {"frames": dense, "samples_per_segment": 8}
     doc["name"] = "flat table, dense path"
     return parse_job(doc).model_dump(mode="json")
+
+
+def sheet_stl(size_x: float, size_y: float) -> bytes:
+    """A flat rectangular sheet centred on the origin (two triangles, no thickness) as ASCII
+    STL: a part with no inside."""
+    x, y = size_x / 2, size_y / 2
+    triangles = (((-x, -y), (x, -y), (x, y)), ((-x, -y), (x, y), (-x, y)))
+    facets = b"".join(
+        b"facet normal 0 0 1\nouter loop\n"
+        + b"".join(b"vertex %g %g 0\n" % v for v in tri)
+        + b"endloop\nendfacet\n"
+        for tri in triangles
+    )
+    return b"solid sheet\n" + facets + b"endsolid sheet\n"

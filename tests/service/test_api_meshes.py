@@ -19,6 +19,7 @@ from service.api.meshes import detect_format
 from service.sandbox import DocumentSandbox
 from service.settings import Settings
 from service.store import Store
+from tests.service.serving import sheet_stl
 
 PROBLEM = "application/problem+json"
 
@@ -154,17 +155,7 @@ def test_a_job_can_name_an_uploaded_mesh(client: TestClient, store: Store) -> No
 def test_a_flat_part_is_stored_with_a_warning_and_a_solid_one_without(client: TestClient) -> None:
     solid = upload(client, binary_stl())
     assert solid.status_code == 201 and solid.json()["warnings"] == []
-    # A sheet: one square of two triangles, no thickness at all.
-    sheet = (
-        b"solid sheet\n"
-        + b"".join(
-            b"facet normal 0 0 1\nouter loop\n"
-            + b"".join(b"vertex %g %g 0\n" % v for v in tri)
-            + b"endloop\nendfacet\n"
-            for tri in (((0, 0), (100, 0), (100, 100)), ((0, 0), (100, 100), (0, 100)))
-        )
-        + b"endsolid sheet\n"
-    )
+    sheet = sheet_stl(100.0, 100.0)  # no thickness at all
     flat = upload(client, sheet, "sheet.stl")
     assert flat.status_code == 201, flat.text
     (warning,) = flat.json()["warnings"]

@@ -32,6 +32,7 @@ from tests.service.serving import (
     alive,
     clean_environment,
     descendants,
+    sheet_stl,
     slow_job,
     vm_hwm_bytes,
     wait_done,
@@ -461,19 +462,7 @@ def test_the_413_advice_fits_the_route(probe: Probe) -> None:
 def test_a_flat_part_is_accepted_with_a_warning_on_the_mesh_and_the_result(
     server: Server, probe: Probe
 ) -> None:
-    sheet = (
-        b"solid sheet\n"
-        + b"".join(
-            b"facet normal 0 0 1\nouter loop\n"
-            + b"".join(b"vertex %g %g 0\n" % v for v in tri)
-            + b"endloop\nendfacet\n"
-            for tri in (
-                ((-200, -150), (200, -150), (200, 150)),
-                ((-200, -150), (200, 150), (-200, 150)),
-            )
-        )
-        + b"endsolid sheet\n"
-    )
+    sheet = sheet_stl(400.0, 300.0)
     uploaded = probe.request("POST", "/v1/meshes", len(sheet), files={"file": ("sheet.stl", sheet)})
     assert uploaded.status_code in (200, 201), uploaded.text
     assert any("flat" in w for w in uploaded.json()["warnings"])
