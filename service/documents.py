@@ -13,11 +13,14 @@ an :class:`engine.errors.InvalidJob` it raises reaches the API as a refusal nami
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from engine.errors import InvalidJob
+
+if TYPE_CHECKING:
+    from schemas.job import Job
 
 
 def describe_robot(args: dict[str, Any], blob: bytes | None = None) -> dict[str, Any]:
@@ -54,22 +57,33 @@ def describe_robot(args: dict[str, Any], blob: bytes | None = None) -> dict[str,
     }
 
 
-def check_job(args: dict[str, Any], blob: bytes | None = None) -> dict[str, Any]:
-    """Task ``job``: build ``args["spec"]`` (a job document whose robot is resolved: a catalog
-    id or a URDF) into a problem with collision off, and parse its inline mesh when collision is
-    on. Answers ``{"robot_name": ...}``; refusals name job fields (``robot.urdf``, ...)."""
+def admit_problem(job: Job) -> str:
+    """Build ``job`` (its robot resolved: a catalog id or a URDF) into a problem with collision
+    off, and parse its inline mesh when collision is on; the robot's name. What admission checks
+    of a job beyond its schema, in the API (catalog arm, no inline mesh) or in the sandbox.
+
+    Raises:
+        InvalidJob: naming the job field (``robot.urdf``, ``options.branches``, ...).
+    """
     from engine.mesh import decode_base64, load_mesh
     from engine.problem import build_problem
-    from schemas.job import CollisionOptions, parse_job
+    from schemas.job import CollisionOptions
 
-    job = parse_job(args["spec"])
     probe = job.model_copy(update={"collision": CollisionOptions(enabled=False)})
     problem = build_problem(probe)
     mesh = job.part.mesh
     if job.collision.enabled and mesh is not None:
         data = decode_base64(mesh.data_base64, "part.mesh.data_base64")
         load_mesh(data, mesh.format, mesh.units, field="part.mesh")
-    return {"robot_name": problem.robot.name}
+    return problem.robot.name
+
+
+def check_job(args: dict[str, Any], blob: bytes | None = None) -> dict[str, Any]:
+    """Task ``job``: :func:`admit_problem` of the job document ``args["spec"]``. Answers
+    ``{"robot_name": ...}``; refusals name job fields."""
+    from schemas.job import parse_job
+
+    return {"robot_name": admit_problem(parse_job(args["spec"]))}
 
 
 def inspect_mesh(args: dict[str, Any], blob: bytes | None) -> dict[str, Any]:
@@ -114,4 +128,4 @@ TASKS: dict[str, Callable[[dict[str, Any], bytes | None], dict[str, Any]]] = {
     "mesh": inspect_mesh,
 }
 
-__all__ = ["TASKS", "check_job", "describe_robot", "inspect_mesh", "warm_up"]
+__all__ = ["TASKS", "admit_problem", "check_job", "describe_robot", "inspect_mesh", "warm_up"]

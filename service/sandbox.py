@@ -325,7 +325,6 @@ class DocumentSandbox:
         self._free = list(range(self.limits.processes))
         self._cond = threading.Condition()
         self._closed = False
-        self.crashes = 0
         self._finalizer = weakref.finalize(self, _kill_all, self._children)
 
     # -- public ---------------------------------------------------------------------------
@@ -437,19 +436,16 @@ class DocumentSandbox:
             answer = child.read_answer(limits.wall_s)
         except _TimedOut:
             self._retire(slot)
-            self.crashes += 1
             raise SandboxFailure(
                 f"the parser took longer than {limits.wall_s:g} s and was stopped"
             ) from None
         except (_Died, BrokenPipeError, OSError):
             code = child.exit_code()
             self._retire(slot)
-            self.crashes += 1
             reason = death_reason(code, limits) if code is not None else "the parser vanished"
             raise SandboxFailure(reason) from None
         except SandboxFailure:
             self._retire(slot)
-            self.crashes += 1
             raise
         child.tasks_done += 1
         if child.tasks_done >= MAX_TASKS_PER_CHILD or self._grew(child):

@@ -114,10 +114,6 @@ class ProcessSlot:
         return f"{'API process' if self.kind == 'api' else 'worker'} {self.index}"
 
 
-#: The name the worker tests and older callers know the slot by.
-WorkerSlot = ProcessSlot
-
-
 class Supervisor:
     """Runs ``count`` workers and ``api_processes`` API processes (see the module docstring).
 

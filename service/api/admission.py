@@ -21,7 +21,7 @@ Anything found is a 422 problem naming the field, so a bad job never reaches a w
 from __future__ import annotations
 
 from engine.errors import InvalidJob
-from schemas.job import CollisionOptions, Job, RobotRef
+from schemas.job import Job, RobotRef
 from service.api.problems import ProblemError, invalid_input
 from service.api.sandboxed import run_sandboxed
 from service.sandbox import DocumentSandbox
@@ -49,8 +49,8 @@ def admit_job(job: Job, tenant: str, store: Store, sandbox: DocumentSandbox) -> 
             ``options.branches``, ``part.mesh.data_base64``, ...); 503 when every document
             parser is busy.
     """
-    from engine.problem import build_problem
     from engine.robots.catalog import robot_ids
+    from service.documents import admit_problem
 
     resolved = job
     ref = job.robot
@@ -89,9 +89,8 @@ def admit_job(job: Job, tenant: str, store: Store, sandbox: DocumentSandbox) -> 
         )
         robot_name = str(answer.get("robot_name") or "")
     else:
-        probe = resolved.model_copy(update={"collision": CollisionOptions(enabled=False)})
         try:
-            robot_name = build_problem(probe).robot.name
+            robot_name = admit_problem(resolved)
         except InvalidJob as exc:
             raise _refuse(exc.field, exc.message) from None
     return ref.id or ref.name or robot_name or "urdf"

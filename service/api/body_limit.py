@@ -29,11 +29,10 @@ how to make the file smaller.
 
 from __future__ import annotations
 
-import json
-
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
-from service.api.problems import PROBLEM_MEDIA_TYPE, problem_body, problem_type
+from service.api.media_types import is_json
+from service.api.problems import problem_body, problem_type, send_problem
 
 #: The setting that sets the limit (service.settings.Settings.max_body_bytes).
 LIMIT_SETTING = "CELLPLACE_MAX_BODY_BYTES"
@@ -98,8 +97,6 @@ def _declared_length(scope: Scope) -> int | None:
 
 
 def _is_json(scope: Scope) -> bool:
-    from service.api.media_types import is_json
-
     for name, value in scope.get("headers", ()):
         if name == b"content-type":
             return is_json(value.decode("latin-1"))
@@ -206,20 +203,8 @@ class BodyLimitMiddleware:
 
     @staticmethod
     async def _send_413(send: Send, body: dict[str, object]) -> None:
-        payload = json.dumps(body, separators=(",", ":")).encode()
-        await send(
-            {
-                "type": "http.response.start",
-                "status": 413,
-                "headers": [
-                    (b"content-type", PROBLEM_MEDIA_TYPE.encode()),
-                    (b"content-length", str(len(payload)).encode()),
-                    # The rest of the body is not read: the connection cannot be reused.
-                    (b"connection", b"close"),
-                ],
-            }
-        )
-        await send({"type": "http.response.body", "body": payload})
+        # The rest of the body is not read: the connection cannot be reused.
+        await send_problem(send, body, [(b"connection", b"close")])
 
 
 __all__ = ["LIMIT_SETTING", "BodyLimitMiddleware", "BodyTooLarge", "advice", "route_path"]

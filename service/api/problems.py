@@ -34,6 +34,7 @@ from fastapi.exceptions import RequestValidationError
 from pydantic import BaseModel
 from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.responses import Response
+from starlette.types import Send
 
 from schemas.job import Job, validation_errors
 
@@ -140,6 +141,26 @@ class ProblemResponse(Response):
         return json.dumps(
             content, ensure_ascii=False, allow_nan=False, separators=(",", ":")
         ).encode()
+
+
+async def send_problem(
+    send: Send, body: Mapping[str, Any], headers: Sequence[tuple[bytes, bytes]] = ()
+) -> None:
+    """Send a problem body as a whole response from a pure ASGI middleware (one that answers
+    before, or instead of, the application)."""
+    payload = json.dumps(body, separators=(",", ":")).encode()
+    await send(
+        {
+            "type": "http.response.start",
+            "status": int(body["status"]),
+            "headers": [
+                *headers,
+                (b"content-type", PROBLEM_MEDIA_TYPE.encode()),
+                (b"content-length", str(len(payload)).encode()),
+            ],
+        }
+    )
+    await send({"type": "http.response.body", "body": payload})
 
 
 def problem_response(request: Request, exc: ProblemError) -> ProblemResponse:
@@ -436,5 +457,6 @@ __all__ = [
     "problem_responses",
     "problem_type",
     "request_field_errors",
+    "send_problem",
     "store_unavailable",
 ]

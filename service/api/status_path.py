@@ -26,9 +26,7 @@ with the route template) and are logged as usual.
 
 from __future__ import annotations
 
-import json
 import re
-from typing import Any
 
 import anyio.to_thread
 from sqlalchemy.exc import OperationalError
@@ -37,7 +35,7 @@ from starlette.types import ASGIApp, Receive, Scope, Send
 
 from service.api.auth import ProblemError, resolve_tenant
 from service.api.context import ServiceContext
-from service.api.problems import PROBLEM_MEDIA_TYPE, problem_body, store_unavailable
+from service.api.problems import problem_body, send_problem, store_unavailable
 from service.api.resources import job_resource
 
 #: The route this path answers (its template, as the metrics label it).
@@ -120,22 +118,16 @@ class StatusFastPath:
 
     @staticmethod
     async def _problem(scope: Scope, send: Send, problem: ProblemError) -> None:
-        body: dict[str, Any] = problem_body(
+        body = problem_body(
             scope.get("root_path", "") + scope["path"],
             problem.status,
             problem.detail,
             type_=problem.type,
             title=problem.title,
         )
-        payload = json.dumps(body, separators=(",", ":")).encode()
         headers = [(k.lower().encode(), v.encode()) for k, v in problem.headers.items()]
-        headers += [
-            (b"content-length", str(len(payload)).encode()),
-            (b"content-type", PROBLEM_MEDIA_TYPE.encode()),
-        ]
         scope["route"] = _RouteLabel
-        await send({"type": "http.response.start", "status": problem.status, "headers": headers})
-        await send({"type": "http.response.body", "body": payload})
+        await send_problem(send, body, headers)
 
 
 __all__ = ["ROUTE", "StatusFastPath"]
