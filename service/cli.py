@@ -33,9 +33,12 @@ from typing import TYPE_CHECKING, Any
 if TYPE_CHECKING:
     from schemas.job import Job
     from schemas.result import Result
+    from service.queue import JobQueue
     from service.settings import Settings
     from service.store.store import Store
 
+#: Longest drain period `cellplace worker --drain-s` takes (a stop that waits longer is a hang).
+MAX_DRAIN_S = 3600.0
 EXIT_FEASIBLE = 0
 EXIT_FAILURE = 1
 EXIT_INVALID = 2
@@ -301,6 +304,21 @@ def _open_store(settings: Settings) -> Store | None:
     return store
 
 
+def _open_queue(settings: Settings) -> JobQueue | None:
+    """The service's queue with its schema applied (procrastinate's tables on PostgreSQL), or
+    None after saying on stderr why it cannot open."""
+    from service.queue import open_queue
+
+    try:
+        queue = open_queue(settings)
+        queue.migrate()
+    except Exception as exc:  # ValueError (queue and store disagree) or the database's own
+        reason = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        print(f"error: cannot open the job queue ({settings.queue}): {reason}", file=sys.stderr)
+        return None
+    return queue
+
+
 def _settings(flags: dict[str, Any]) -> Settings | None:
     """The settings from CELLPLACE_* overridden by the flags given, or None after saying on
     stderr which setting is wrong."""
@@ -393,6 +411,10 @@ def _serve(args: argparse.Namespace) -> int:
     store = _open_store(settings)
     if store is None:
         return EXIT_FAILURE
+    queue = _open_queue(settings)
+    if queue is None:
+        store.close()
+        return EXIT_FAILURE
     try:
         sock = _bind(settings.host, settings.port)
         # Listening from here on: while an API process starts or restarts, connections wait
@@ -400,6 +422,7 @@ def _serve(args: argparse.Namespace) -> int:
         sock.listen(LISTEN_BACKLOG)
     except OSError as exc:
         store.close()
+        queue.close()
         print(
             f"error: cannot listen on {settings.host}:{settings.port}: {exc.strerror or exc}",
             file=sys.stderr,
@@ -412,17 +435,19 @@ def _serve(args: argparse.Namespace) -> int:
         api_socket=sock,
         api_processes=settings.api_processes,
         store=store,
+        queue=queue,
     )
     try:
         _until_signalled(
             supervisor,
             f"cellplace: serving on {_url_of(sock)} with {settings.api_processes} API "
             f"process(es) and {settings.workers} worker process(es); store "
-            f"{_shown(settings.store_url())}",
+            f"{_shown(settings.store_url())}, {queue.kind} queue",
         )
     finally:
         sock.close()
         store.close()
+        queue.close()
     print("cellplace: stopped", file=sys.stderr, flush=True)
     return EXIT_FEASIBLE
 
@@ -431,6 +456,7 @@ def _worker(args: argparse.Namespace) -> int:
     """Worker processes only, claiming jobs from the store (PostgreSQL: from any machine that
     reaches it; SQLite: on the machine of its data directory)."""
     from service.supervisor import Supervisor
+    from service.worker import DEFAULT_DRAIN_S
 
     workers = 1 if args.workers is None else args.workers
     settings = _settings({"workers": workers, "data_dir": args.data_dir})
@@ -439,17 +465,26 @@ def _worker(args: argparse.Namespace) -> int:
     if settings.workers < 1:
         print("error: cellplace worker needs at least one worker (--workers N)", file=sys.stderr)
         return EXIT_INVALID
+    drain_s = DEFAULT_DRAIN_S if args.drain_s is None else args.drain_s
+    if not 0 <= drain_s <= MAX_DRAIN_S:
+        print(f"error: --drain-s must be within 0 to {MAX_DRAIN_S:g} s", file=sys.stderr)
+        return EXIT_INVALID
     store = _open_store(settings)
     if store is None:
         return EXIT_FAILURE
+    queue = _open_queue(settings)
+    if queue is None:
+        store.close()
+        return EXIT_FAILURE
     try:
         _until_signalled(
-            Supervisor(settings, settings.workers, store=store),
+            Supervisor(settings, settings.workers, store=store, queue=queue, drain_s=drain_s),
             f"cellplace: {settings.workers} worker process(es) on store "
-            f"{_shown(settings.store_url())}",
+            f"{_shown(settings.store_url())}, {queue.kind} queue",
         )
     finally:
         store.close()
+        queue.close()
     print("cellplace: workers stopped", file=sys.stderr, flush=True)
     return EXIT_FEASIBLE
 
@@ -463,7 +498,14 @@ def _migrate(args: argparse.Namespace) -> int:
     if store is None:
         return EXIT_FAILURE
     store.close()
-    print(f"cellplace: store {_shown(settings.store_url())} is migrated", flush=True)
+    queue = _open_queue(settings)
+    if queue is None:
+        return EXIT_FAILURE
+    queue.close()
+    print(
+        f"cellplace: store {_shown(settings.store_url())} is migrated ({queue.kind} queue)",
+        flush=True,
+    )
     return EXIT_FEASIBLE
 
 
@@ -800,12 +842,20 @@ def build_parser() -> argparse.ArgumentParser:
     wk = sub.add_parser(
         "worker",
         help="run worker processes only (jobs from the store; at scale, PostgreSQL)",
-        description="Run worker processes that claim jobs from the store "
-        "(CELLPLACE_DATABASE_URL; default the SQLite store of --data-dir), one job per process. "
+        description="Run worker processes, one job per process: on PostgreSQL "
+        "(CELLPLACE_DATABASE_URL) from procrastinate's queue, from any machine that reaches the "
+        "database; on the SQLite store of --data-dir from its jobs table, on that machine. "
         "SIGTERM: each finishes its job within the drain period or gives it back.",
     )
     wk.add_argument("--workers", type=int, default=None, help="worker processes (default 1)")
     wk.add_argument("--data-dir", default=None, help="directory of the SQLite store and logs")
+    wk.add_argument(
+        "--drain-s",
+        type=float,
+        default=None,
+        help="on SIGTERM, seconds a running job may still take before it is given back "
+        "(default 10; keep it under the platform's stop grace period minus 5 s)",
+    )
     wk.set_defaults(func=_worker)
 
     mg = sub.add_parser(

@@ -101,6 +101,31 @@ class Settings(BaseSettings):
     poll_interval_s: float = Field(
         default=0.2, gt=0, description="How often an idle worker looks for a queued job, seconds."
     )
+    queue: Literal["auto", "store", "procrastinate"] = Field(
+        default="auto",
+        description="How jobs reach workers: 'store' (workers claim rows of the store's jobs "
+        "table; the embedded default), 'procrastinate' (procrastinate's queue in the same "
+        "PostgreSQL database: heartbeats, stalled-job recovery, abort; needs a PostgreSQL "
+        "database_url), 'auto' (procrastinate on PostgreSQL, store on SQLite). Every process "
+        "of one service must agree: API, workers and migrate read the same setting.",
+    )
+    queue_heartbeat_s: float = Field(
+        default=10.0,
+        gt=0,
+        description="procrastinate queue: how often a worker process writes its heartbeat, s.",
+    )
+    queue_stalled_after_s: float = Field(
+        default=30.0,
+        gt=0,
+        description="procrastinate queue: a worker whose heartbeat is this old is gone (its "
+        "machine died); its job is queued again by the next recovery sweep, s.",
+    )
+    queue_recovery_interval_s: float = Field(
+        default=10.0,
+        gt=0,
+        description="procrastinate queue: how often each worker process sweeps for the jobs of "
+        "stalled workers and for stored jobs the queue lost (re-queued), s.",
+    )
     worker_nice: int = Field(
         default=10,
         ge=0,
@@ -174,6 +199,22 @@ class Settings(BaseSettings):
             wall_s=self.parse_timeout_s,
             queue_wait_s=self.parse_queue_s,
         )
+
+    def queue_kind(self) -> Literal["store", "procrastinate"]:
+        """The queue this service runs on (``queue`` with 'auto' resolved by the store's URL).
+
+        Raises:
+            ValueError: 'procrastinate' asked for with a store that is not PostgreSQL.
+        """
+        postgres = self.store_url().startswith("postgresql")
+        if self.queue == "auto":
+            return "procrastinate" if postgres else "store"
+        if self.queue == "procrastinate" and not postgres:
+            raise ValueError(
+                "CELLPLACE_QUEUE=procrastinate needs a PostgreSQL CELLPLACE_DATABASE_URL "
+                f"(procrastinate has no SQLite connector); the store is {self.store_url()}"
+            )
+        return self.queue
 
     def store_url(self) -> str:
         """The SQLAlchemy URL of the store (SQLite under data_dir unless database_url is set)."""

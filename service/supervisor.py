@@ -45,6 +45,7 @@ from dataclasses import dataclass, field
 from typing import IO, Any, Self
 
 from service.api.server import WorkerCount
+from service.queue import JobQueue
 from service.settings import Settings
 from service.store.store import Store
 from service.worker import DEFAULT_DRAIN_S, time_limit_problem
@@ -97,6 +98,7 @@ class ProcessSlot:
     next_start_at: float = 0.0
     job_id: str | None = None
     token: str | None = None
+    queue_job: int | None = None
     job_since: float | None = None
     reader: threading.Thread | None = None
     lock: threading.Lock = field(default_factory=threading.Lock)
@@ -126,6 +128,8 @@ class Supervisor:
         store: used to fail a job whose worker was killed for the time limit, and to queue
             again at once the job of a worker that died; without it such jobs wait for their
             lease.
+        queue: told to run the job of a dead or killed worker again at once (procrastinate);
+            without it the queue's own recovery does, later.
         hard_limit_s: wall time of one job after which its worker is killed (default
             ``job_time_limit_s + TIME_LIMIT_GRACE_S``).
         drain_s: on stop, how long a worker may go on with its job before giving it up.
@@ -140,6 +144,7 @@ class Supervisor:
         api_socket: socket.socket | None = None,
         api_processes: int = 0,
         store: Store | None = None,
+        queue: JobQueue | None = None,
         hard_limit_s: float | None = None,
         drain_s: float = DEFAULT_DRAIN_S,
         env: Mapping[str, str] | None = None,
@@ -150,6 +155,7 @@ class Supervisor:
             raise ValueError("API processes need the listening socket")
         self.settings = settings
         self.store = store
+        self.queue = queue
         self.hard_limit_s = (
             settings.job_time_limit_s + TIME_LIMIT_GRACE_S if hard_limit_s is None else hard_limit_s
         )
@@ -256,7 +262,9 @@ class Supervisor:
                 fds.append(self.worker_count.fd)
             return cmd, tuple(fds), None
         read_fd, write_fd = os.pipe()
-        worker_id = f"{os.uname().nodename}:w{slot.index}.{slot.restarts}"
+        # host:supervisor pid:slot.restarts; unique across the `cellplace worker` commands of
+        # one machine, readable in the jobs table and procrastinate's worker names.
+        worker_id = f"{os.uname().nodename}:{os.getpid()}:w{slot.index}.{slot.restarts}"
         cmd = base + [
             "service.worker",
             "--worker-id",
@@ -294,6 +302,7 @@ class Supervisor:
             slot.process = process
             slot.started_at = time.monotonic()
             slot.job_id = slot.token = None
+            slot.queue_job = None
             slot.job_since = None
         if read_fd is not None:
             reader = os.fdopen(read_fd, "r")
@@ -321,9 +330,12 @@ class Supervisor:
                     if event.get("event") == "claimed":
                         slot.job_id = str(event.get("job"))
                         slot.token = str(event.get("token"))
+                        queue_job = event.get("queue_job")
+                        slot.queue_job = queue_job if isinstance(queue_job, int) else None
                         slot.job_since = time.monotonic()
                     elif event.get("event") == "done":
                         slot.job_id = slot.token = None
+                        slot.queue_job = None
                         slot.job_since = None
 
     def _schedule_restart(self, slot: ProcessSlot) -> None:
@@ -357,7 +369,7 @@ class Supervisor:
         code = slot.process.poll()
         if code is not None:
             with slot.lock:
-                job_id, token = slot.job_id, slot.token
+                job_id, token, queue_job = slot.job_id, slot.token, slot.queue_job
             log.warning(
                 "%s (pid %d) exited with %s%s; restarting",
                 slot.name,
@@ -366,7 +378,7 @@ class Supervisor:
                 f" while running job {job_id}" if job_id else "",
             )
             if token is not None:
-                self._abandon(job_id, token)
+                self._abandon(job_id, token, queue_job)
             self._schedule_restart(slot)
             return
         with slot.lock:
@@ -375,8 +387,9 @@ class Supervisor:
         if overdue:
             self._kill_for_time(slot, job_id, token)
 
-    def _abandon(self, job_id: str | None, token: str) -> None:
-        """Queue the job of a worker that died again at once (its lease would hold it)."""
+    def _abandon(self, job_id: str | None, token: str, queue_job: int | None) -> None:
+        """Queue the job of a worker that died again at once (its lease, or on procrastinate
+        its worker's heartbeat, would hold it)."""
         if self.store is None:
             return
         try:
@@ -384,6 +397,8 @@ class Supervisor:
                 log.info("job %s is queued again (its worker died)", job_id)
         except Exception:
             log.warning("could not queue job %s again; it is claimed after its lease", job_id)
+        if self.queue is not None:
+            self.queue.hand_back(queue_job)
 
     def _kill_for_time(self, slot: ProcessSlot, job_id: str | None, token: str | None) -> None:
         assert slot.process is not None
@@ -404,10 +419,15 @@ class Supervisor:
                 self.store.fail(token, time_limit_problem(self.hard_limit_s))
             except Exception:
                 log.exception("could not fail job %s after its time limit", job_id)
+        if self.queue is not None:  # its next run finds it failed and ends the queue job
+            with slot.lock:
+                queue_job = slot.queue_job
+            self.queue.hand_back(queue_job)
         # Not a crash of the worker: start the next one at once.
         slot.process = None
         slot.next_start_at = time.monotonic()
         slot.restarts += 1
         with slot.lock:
             slot.job_id = slot.token = None
+            slot.queue_job = None
             slot.job_since = None

@@ -192,7 +192,9 @@ class JobRun:
 
     The heartbeat thread and the engine's progress callback (on the solving thread) share one
     view of the claim: the first ``False`` from the store means cancel, the first ``None`` means
-    lost; the callback turns either into an exception that aborts the solve.
+    lost; the callback turns either into an exception that aborts the solve. ``aborted`` is a
+    queue's own cancel signal (procrastinate's ``should_abort``, carried by NOTIFY), asked at
+    every iteration, so a cancel does not wait for the next store write.
     """
 
     def __init__(
@@ -202,8 +204,10 @@ class JobRun:
         lease_s: float,
         should_release: Callable[[], bool] = lambda: False,
         outage: OutageLog | None = None,
+        aborted: Callable[[], bool] = lambda: False,
     ) -> None:
         self.store = store
+        self.aborted = aborted
         self.outage = outage or OutageLog(log, "the store")
         self.claim = claim
         self.lease_s = lease_s
@@ -292,7 +296,7 @@ class JobRun:
     def _raise_if_stopped(self) -> None:
         if self.lost:
             raise ClaimLost(self.claim.job.id)
-        if self.cancelled:
+        if self.cancelled or self.aborted():
             raise Cancelled(self.claim.job.id)
         if self.should_release():
             raise Released(self.claim.job.id)
@@ -308,8 +312,9 @@ class Worker:
         store: the service's store (already migrated).
         settings: lease, attempts, poll interval and the per-job time cap.
         worker_id: recorded with each claim (host:pid by default).
-        on_claim: called with (job id, lease token) when a job is taken, and
-            ``on_done(job id)`` when it is over; the supervisor's watch on long jobs.
+        on_claim: called with (job id, lease token, queue job id or None) when a job is
+            taken, and ``on_done(job id)`` when it is over; the supervisor's watch on long jobs
+            and dead workers.
         drain_s: after :meth:`stop`, how long the current job may still run before it is
             released (dropped, to be claimed again after its lease).
     """
@@ -320,7 +325,7 @@ class Worker:
         settings: Settings,
         worker_id: str | None = None,
         *,
-        on_claim: Callable[[str, str], None] | None = None,
+        on_claim: Callable[[str, str, int | None], None] | None = None,
         on_done: Callable[[str], None] | None = None,
         drain_s: float = DEFAULT_DRAIN_S,
     ) -> None:
@@ -384,17 +389,35 @@ class Worker:
         )
         if claim is None:
             return False
+        self._run_claimed(claim, None, lambda: False)
+        return True
+
+    def run_queued(
+        self, job_id: str, queue_job: int | None, aborted: Callable[[], bool]
+    ) -> str | None:
+        """Run the job a queue handed this worker (procrastinate's task): claim it in the store
+        (:meth:`Store.claim`) and run it as :meth:`run_once` would; ``aborted`` is the queue's
+        cancel signal. None when there was nothing to run (ended, deleted, cancelled or failed
+        as a poison job on the way)."""
+        claim = self.store.claim(
+            job_id, self.worker_id, self.settings.lease_s, self.settings.max_attempts
+        )
+        if claim is None:
+            log.info("job %s: nothing to run (ended or deleted before this run)", job_id)
+            return None
+        return self._run_claimed(claim, queue_job, aborted)
+
+    def _run_claimed(self, claim: Claim, queue_job: int | None, aborted: Callable[[], bool]) -> str:
         if self.on_claim is not None:
-            self.on_claim(claim.job.id, claim.token)
+            self.on_claim(claim.job.id, claim.token, queue_job)
         try:
-            self.run_job(claim)
+            return self.run_job(claim, aborted)
         finally:
             self.jobs_done += 1
             if self.on_done is not None:
                 self.on_done(claim.job.id)
-        return True
 
-    def run_job(self, claim: Claim) -> str:
+    def run_job(self, claim: Claim, aborted: Callable[[], bool] = lambda: False) -> str:
         """Solve one claimed job and store its outcome; returns what happened (for the log):
         succeeded, failed, cancelled, lost or released. Never raises for the job's sake."""
         from engine import solve_job
@@ -403,7 +426,7 @@ class Worker:
         t0 = time.monotonic()
         log.info("job %s: claimed (attempt %d)", job_id, claim.job.attempts)
         with JobRun(
-            self.store, claim, self.settings.lease_s, self._release_due, self.outage
+            self.store, claim, self.settings.lease_s, self._release_due, self.outage, aborted
         ) as run:
             try:
                 if run.cancelled:
@@ -499,7 +522,9 @@ def main(argv: list[str] | None = None) -> int:
         store,
         settings,
         args.worker_id,
-        on_claim=lambda job_id, token: channel.send(event="claimed", job=job_id, token=token),
+        on_claim=lambda job_id, token, queue_job: channel.send(
+            event="claimed", job=job_id, token=token, queue_job=queue_job
+        ),
         on_done=lambda job_id: channel.send(event="done", job=job_id),
         drain_s=args.drain_s,
     )
@@ -513,8 +538,17 @@ def main(argv: list[str] | None = None) -> int:
     if parent is not None:
         # The supervisor was killed outright: give the job back at the next iteration and go.
         follow_parent(parent, lambda: worker.stop(drain_s=0.0), grace_s=PARENT_GONE_GRACE_S)
+
+    def alive() -> bool:
+        return parent is None or os.getppid() == parent
+
     try:
-        worker.run_forever(alive=lambda: parent is None or os.getppid() == parent)
+        if settings.queue_kind() == "procrastinate":
+            from service.queue.procrastinate_worker import run_procrastinate_worker
+
+            run_procrastinate_worker(worker, settings, alive=alive)
+        else:
+            worker.run_forever(alive=alive)
     finally:
         store.close()
     return 0

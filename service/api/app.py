@@ -23,6 +23,7 @@ from service.api.metrics import HTTPMetricsMiddleware, ServiceMetrics
 from service.api.problems import PROBLEM_MEDIA_TYPE, install_problem_handlers, problem_responses
 from service.api.resources import ProblemDetails
 from service.api.status_path import StatusFastPath
+from service.queue import JobQueue, StoreQueue
 from service.sandbox import DocumentSandbox
 from service.settings import Settings
 from service.store.store import Store
@@ -80,6 +81,7 @@ def create_app(
     store: Store,
     workers_alive: Callable[[], int] | None = None,
     sandbox: DocumentSandbox | None = None,
+    queue: JobQueue | None = None,
 ) -> FastAPI:
     """Build the API.
 
@@ -90,6 +92,8 @@ def create_app(
             process does not manage workers (readiness then checks the store only).
         sandbox: where URDFs and meshes are parsed; default: a sandbox of the app's own with
             the settings' limits, whose processes start on first use and stop with the app.
+        queue: how jobs reach workers (:mod:`service.queue`); default: the store's own claim
+            loop, which needs no telling (a service on procrastinate passes its queue).
 
     Returns:
         The ASGI application.
@@ -121,6 +125,7 @@ def create_app(
         metrics=metrics,
         workers_alive=workers_alive,
         sandbox=documents,
+        queue=queue if queue is not None else StoreQueue(),
     )
     install_problem_handlers(app)
     for module in (jobs, replay, programs, meshes, robots, positioners, health):

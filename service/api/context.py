@@ -1,4 +1,4 @@
-"""The collaborators of one app (settings, store, keys, metrics, worker probe, document
+"""The collaborators of one app (settings, store, queue, keys, metrics, worker probe, document
 sandbox), reached from a request through ``app.state`` so that two apps in one process share
 nothing."""
 
@@ -16,6 +16,7 @@ from service.api.auth import KeyRing
 from service.api.metrics import ServiceMetrics
 from service.api.share import ShareTokens
 from service.outage import OutageLog
+from service.queue import JobQueue, StoreQueue
 from service.sandbox import DocumentSandbox
 from service.settings import Settings
 from service.store.store import Store
@@ -36,6 +37,7 @@ class ServiceContext:
         workers_alive: live local worker processes, for /readyz; None when this process does not
             manage workers.
         sandbox: where URDFs and meshes are parsed (:mod:`service.sandbox`).
+        queue: how jobs reach workers (:mod:`service.queue`): told of each new job and cancel.
         store_outage: logs one line when the store stops answering requests, one when it is
             back (:mod:`service.outage`).
     """
@@ -46,6 +48,7 @@ class ServiceContext:
     metrics: ServiceMetrics
     workers_alive: Callable[[], int] | None
     sandbox: DocumentSandbox
+    queue: JobQueue = field(default_factory=StoreQueue)
     store_outage: OutageLog = field(
         default_factory=lambda: OutageLog(logging.getLogger("cellplace.api"), "the store")
     )

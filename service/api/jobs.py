@@ -137,6 +137,8 @@ def create_job(
             errors=[{"field": "Idempotency-Key", "message": "used before with another body"}],
             job_id=exc.job_id,
         ) from None
+    if created:
+        ctx.queue.enqueue(record.id)
     resource = job_resource(record, root_path(request), ctx.share_tokens())
     response.status_code = 202 if created else 200
     response.headers["Location"] = resource.links.self
@@ -240,6 +242,8 @@ def cancel_job(request: Request, ctx: Context, tenant: Tenant, job_id: JobId) ->
     record = ctx.store.request_cancel(tenant, job_id)
     if record is None:
         raise job_not_found(job_id)
+    if record.cancel_requested or record.status is JobStatus.CANCELLED:
+        ctx.queue.abort(job_id)
     return job_resource(record, root_path(request), ctx.share_tokens())
 
 
@@ -255,6 +259,7 @@ def delete_job(ctx: Context, tenant: Tenant, job_id: JobId) -> Response:
     """Delete the job and its result; a running job is cancelled first."""
     if not ctx.store.delete_job(tenant, job_id):
         raise job_not_found(job_id)
+    ctx.queue.abort(job_id)  # a running job stops at its next iteration (its rows are gone)
     return Response(status_code=204)
 
 

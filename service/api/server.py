@@ -82,6 +82,7 @@ def main(argv: list[str] | None = None) -> int:
 
     from service.api.app import create_app
     from service.parent_watch import follow_parent
+    from service.queue import open_queue
     from service.sandbox import DocumentSandbox
     from service.settings import Settings
     from service.store.store import Store
@@ -93,8 +94,13 @@ def main(argv: list[str] | None = None) -> int:
     store = Store(settings.store_url(), timeout_s=settings.database_timeout_s)
     sandbox = DocumentSandbox(settings.sandbox_limits())
     sandbox.start()
+    queue = open_queue(settings)
     app = create_app(
-        settings, store, workers_alive=count.get if count is not None else None, sandbox=sandbox
+        settings,
+        store,
+        workers_alive=count.get if count is not None else None,
+        sandbox=sandbox,
+        queue=queue,
     )
     config = uvicorn.Config(app, log_level=settings.log_level, timeout_graceful_shutdown=10)
     server = uvicorn.Server(config)
@@ -108,6 +114,7 @@ def main(argv: list[str] | None = None) -> int:
         server.run(sockets=[sock])
     finally:
         sandbox.close()
+        queue.close()
         store.close()
     return 0
 

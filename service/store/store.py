@@ -88,7 +88,7 @@ SQLITE_BUSY_TIMEOUT_MS = 15_000
 WORKER_LOST_PROBLEM = problem_type("worker-lost")
 """Problem type of a job failed because its workers kept dying (``max_attempts`` claims)."""
 
-_MIGRATION_LOCK = 0x63656C6C  # "cell": pg_advisory_xact_lock key that serialises migrate()
+MIGRATION_LOCK = 0x63656C6C  # "cell": pg_advisory_xact_lock key that serialises migrate()
 _CURSOR_MAX = 200
 _CROCKFORD = "0123456789ABCDEFGHJKMNPQRSTVWXYZ"
 
@@ -415,7 +415,7 @@ class Store:
         with self._transaction(writes=True) as connection:
             if self.backend == "postgresql":
                 # Processes starting together (serve + workers) migrate one after the other.
-                connection.exec_driver_sql(f"SELECT pg_advisory_xact_lock({_MIGRATION_LOCK})")
+                connection.exec_driver_sql(f"SELECT pg_advisory_xact_lock({MIGRATION_LOCK})")
             config.attributes["connection"] = connection
             command.upgrade(config, "head")
 
@@ -687,10 +687,9 @@ class Store:
         A running job whose lease expired after a cancel was requested is marked cancelled
         rather than run again (the user asked it to stop, and its worker is gone).
         """
-        now = utcnow()
         claimable = or_(
             jobs.c.status == JobStatus.QUEUED.value,
-            and_(jobs.c.status == JobStatus.RUNNING.value, jobs.c.lease_expires_at < now),
+            and_(jobs.c.status == JobStatus.RUNNING.value, jobs.c.lease_expires_at < utcnow()),
         )
         pick = (
             select(jobs.c.id, jobs.c.status, jobs.c.attempts, jobs.c.cancel_requested)
@@ -705,57 +704,98 @@ class Store:
                 candidate = connection.execute(pick).first()
                 if candidate is None:
                     return None
-                this = (jobs.c.id == candidate.id) & claimable
-                settled = {
-                    "finished_at": now,
-                    "updated_at": now,
-                    "lease_token": None,
-                    "lease_expires_at": None,
-                }
-                if candidate.status == JobStatus.RUNNING.value and candidate.cancel_requested:
-                    connection.execute(
-                        update(jobs).where(this).values(status=JobStatus.CANCELLED.value, **settled)
-                    )
-                    continue
-                if candidate.attempts >= max_attempts:
-                    problem = problem_document(
-                        None,
-                        f"job {candidate.id} was claimed {candidate.attempts} times; its "
-                        "worker died each time",
-                        type_=WORKER_LOST_PROBLEM,
-                        title="Worker lost",
-                        extensions={"attempts": candidate.attempts},
-                    )
-                    connection.execute(
-                        update(jobs)
-                        .where(this)
-                        .values(status=JobStatus.FAILED.value, error=problem, **settled)
-                    )
-                    continue
-                token = secrets.token_urlsafe(24)
-                lease_expires_at = now + timedelta(seconds=lease_s)
-                row = (
-                    connection.execute(
-                        update(jobs)
-                        .where(this)
-                        .values(
-                            status=JobStatus.RUNNING.value,
-                            attempts=jobs.c.attempts + 1,
-                            worker_id=worker_id,
-                            lease_token=token,
-                            lease_expires_at=lease_expires_at,
-                            lease_seconds=lease_s,
-                            started_at=now,  # this claim's start: solve time is the last run's
-                            updated_at=now,
-                        )
-                        .returning(*jobs.c)
-                    )
-                    .mappings()
-                    .first()
+                claim = self._take(
+                    connection, candidate, claimable, worker_id, lease_s, max_attempts
                 )
-                if row is None:  # taken between the pick and the update: look again
-                    continue
-                return Claim(job=_job_record(row), token=token, lease_expires_at=lease_expires_at)
+                if claim is not None:
+                    return claim
+
+    def claim(self, job_id: str, worker_id: str, lease_s: float, max_attempts: int) -> Claim | None:
+        """Take the job a queue handed this worker (the procrastinate queue: it, not a lease,
+        decides who runs a job): queued, or running under an earlier claim whose worker the
+        queue found gone (that claim's token stops working). None when there is nothing to run:
+        the job ended (succeeded, failed, cancelled), was deleted, was cancelled on its way
+        here, or was failed now for ``max_attempts`` (the poison rule of :meth:`claim_next`).
+        """
+        claimable = (jobs.c.id == job_id) & jobs.c.status.in_(
+            [JobStatus.QUEUED.value, JobStatus.RUNNING.value]
+        )
+        pick = select(jobs.c.id, jobs.c.status, jobs.c.attempts, jobs.c.cancel_requested).where(
+            claimable
+        )
+        if self.backend == "postgresql":
+            pick = pick.with_for_update()
+        with self._transaction(writes=True) as connection:
+            candidate = connection.execute(pick).first()
+            if candidate is None:
+                return None
+            return self._take(connection, candidate, claimable, worker_id, lease_s, max_attempts)
+
+    def _take(
+        self,
+        connection: Connection,
+        candidate: Any,
+        claimable: ColumnElement[bool],
+        worker_id: str,
+        lease_s: float,
+        max_attempts: int,
+    ) -> Claim | None:
+        """Claim ``candidate`` (a picked row still matching ``claimable``): a new token and
+        lease, attempts += 1; or settle it instead (cancelled: a running job whose cancel was
+        requested; failed: ``max_attempts`` claims) and return None, as when it was taken
+        between the pick and the update."""
+        now = utcnow()
+        this = (jobs.c.id == candidate.id) & claimable
+        settled = {
+            "finished_at": now,
+            "updated_at": now,
+            "lease_token": None,
+            "lease_expires_at": None,
+        }
+        if candidate.status == JobStatus.RUNNING.value and candidate.cancel_requested:
+            connection.execute(
+                update(jobs).where(this).values(status=JobStatus.CANCELLED.value, **settled)
+            )
+            return None
+        if candidate.attempts >= max_attempts:
+            problem = problem_document(
+                None,
+                f"job {candidate.id} was claimed {candidate.attempts} times; its "
+                "worker died each time",
+                type_=WORKER_LOST_PROBLEM,
+                title="Worker lost",
+                extensions={"attempts": candidate.attempts},
+            )
+            connection.execute(
+                update(jobs)
+                .where(this)
+                .values(status=JobStatus.FAILED.value, error=problem, **settled)
+            )
+            return None
+        token = secrets.token_urlsafe(24)
+        lease_expires_at = now + timedelta(seconds=lease_s)
+        row = (
+            connection.execute(
+                update(jobs)
+                .where(this)
+                .values(
+                    status=JobStatus.RUNNING.value,
+                    attempts=jobs.c.attempts + 1,
+                    worker_id=worker_id,
+                    lease_token=token,
+                    lease_expires_at=lease_expires_at,
+                    lease_seconds=lease_s,
+                    started_at=now,  # this claim's start: solve time is the last run's
+                    updated_at=now,
+                )
+                .returning(*jobs.c)
+            )
+            .mappings()
+            .first()
+        )
+        if row is None:
+            return None
+        return Claim(job=_job_record(row), token=token, lease_expires_at=lease_expires_at)
 
     def _fenced(self, token: str) -> ColumnElement[bool]:
         return (jobs.c.lease_token == token) & (jobs.c.status == JobStatus.RUNNING.value)

@@ -45,6 +45,16 @@ IDEMPOTENCY_KEY_MAX = 255
 ROBOT_ID_MAX = 255
 """Longest custom robot id."""
 
+#: Tables in the store's database that are not the store's: procrastinate's queue
+#: (``service/queue/``), whose own schema creates them (``cellplace migrate``).
+FOREIGN_TABLE_PREFIX = "procrastinate_"
+
+
+def is_store_object(name: str | None, type_: str, parent_names: Any) -> bool:
+    """Alembic's ``include_name`` filter: compare and migrate the store's tables only."""
+    return not (type_ == "table" and (name or "").startswith(FOREIGN_TABLE_PREFIX))
+
+
 # Constraint names follow one convention so that migrations can refer to them on both backends.
 metadata = MetaData(
     naming_convention={

@@ -9,7 +9,7 @@ from __future__ import annotations
 from alembic import context
 from sqlalchemy.engine import Connection
 
-from service.store.tables import metadata
+from service.store.tables import is_store_object, metadata
 
 config = context.config
 
@@ -28,6 +28,7 @@ def run_migrations_online() -> None:
         # SQLite cannot ALTER most things: later migrations use batch mode (copy and move).
         render_as_batch=connection.dialect.name == "sqlite",
         compare_type=True,
+        include_name=is_store_object,  # procrastinate's tables live beside ours
     )
     with context.begin_transaction():
         context.run_migrations()
