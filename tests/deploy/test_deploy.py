@@ -29,9 +29,9 @@ import pytest
 import yaml
 from sqlalchemy import create_engine, text
 
+from service.queue.procrastinate_queue import QUEUE_NAME, ProcrastinateQueue
 from service.settings import Settings
 from service.store import Store
-from service.store.records import JobStatus
 from service.supervisor import Supervisor
 from service.worker import DEFAULT_DRAIN_S
 from tests.deploy import keda
@@ -505,29 +505,52 @@ def pg_database() -> Iterator[str]:
         yield url
 
 
-def test_the_keda_query_counts_the_queued_and_running_jobs_of_our_store(pg_database: str) -> None:
-    """The ScaledObject's query, run as KEDA runs it (a plain SQL connection), on a store with
-    jobs in every state the count must tell apart."""
+def test_the_keda_query_counts_the_waiting_and_running_jobs_of_our_queue(pg_database: str) -> None:
+    """The ScaledObject's query, run as KEDA runs it (a plain SQL connection), on a database
+    migrated as `cellplace migrate` does, with queue jobs in the states the count must tell
+    apart: waiting, running (fetched by a registered worker, as procrastinate's worker does),
+    cancelled, and another queue's."""
     (trigger,) = find("ScaledObject", "cellplace-worker")["spec"]["triggers"]
+    settings = Settings(database_url=pg_database, queue="procrastinate")
     store = Store(pg_database)
+    queue = ProcrastinateQueue(settings)
     try:
-        store.migrate()  # what `cellplace migrate` does
-        for i in range(6):
-            store.create_job("tenant-a", {"n": i}, name=None, robot_id="ur5e")
-        store.create_job("tenant-b", {"n": 6}, name=None, robot_id="ur5e")
-        claims = [store.claim_next(f"worker-{i}", 30.0, 3) for i in range(3)]
-        tokens = [c.token for c in claims if c is not None]
-        assert len(tokens) == 3
-        assert store.fail(tokens[0], {"title": "test"})
-        by_status = store.count_by_status()
+        store.migrate()
+        queue.migrate()
+        ids = []
+        for i in range(7):
+            record, _ = store.create_job("tenant-a", {"n": i}, name=None, robot_id="ur5e")
+            queue.enqueue(record.id)
+            ids.append(record.id)
+        store.request_cancel("tenant-a", ids[0])
+        queue.abort(ids[0])  # waiting: cancelled in the queue at once
+        sync = queue.app.connector
+        worker = sync.execute_query_one(query="SELECT * FROM procrastinate_register_worker_v1()")
+        for _ in range(2):
+            sync.execute_query_one(
+                query="SELECT id FROM procrastinate_fetch_job_v2(%(queues)s::varchar[], %(w)s)",
+                queues=[QUEUE_NAME],
+                w=worker["worker_id"],
+            )
+        queue.app.configure_task("other.task", queue="other").defer()
+        states = sync.execute_query_all(
+            query="SELECT queue_name, status::text AS status, count(*) AS n FROM procrastinate_jobs "
+            "GROUP BY 1, 2 ORDER BY 1, 2"
+        )
     finally:
+        queue.close()
         store.close()
-    assert (by_status[JobStatus.QUEUED], by_status[JobStatus.RUNNING]) == (4, 2)
+    assert [(s["queue_name"], s["status"], s["n"]) for s in states] == [
+        ("cellplace", "cancelled", 1),
+        ("cellplace", "doing", 2),
+        ("cellplace", "todo", 4),
+        ("other", "todo", 1),
+    ]
     engine = create_engine(pg_database)
     try:
         with engine.connect() as connection:
             counted = connection.execute(text(trigger["metadata"]["query"])).scalar_one()
     finally:
         engine.dispose()
-    assert counted == 6  # 4 queued + 2 running; the failed one is not work
+    assert counted == 6  # 4 waiting + 2 running; the cancelled one and the other queue's are not
     assert int(trigger["metadata"]["targetQueryValue"]) == 1  # one worker process per pod

@@ -50,12 +50,20 @@ def _sqlite_template(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return path
 
 
+QUEUE_TABLES = ("procrastinate_jobs", "procrastinate_workers")
+"""procrastinate's tables with rows of a test's jobs and workers (applied by `cellplace
+migrate`, absent from a store migrated in-process)."""
+
+
 def _empty_postgres(url: str) -> None:
     engine = create_engine(url)
     try:
         with engine.begin() as connection:
             for table in STORE_TABLES:
                 connection.exec_driver_sql(f"DELETE FROM {table}")
+            for table in QUEUE_TABLES:
+                if connection.exec_driver_sql(f"SELECT to_regclass('{table}')").scalar():
+                    connection.exec_driver_sql(f"TRUNCATE {table} CASCADE")
     finally:
         engine.dispose()
 

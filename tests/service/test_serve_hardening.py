@@ -319,7 +319,14 @@ def test_the_job_of_a_worker_that_died_is_queued_again_at_once(tmp_path: Path) -
 # --------------------------------------------------- 4. a database that stops answering
 
 
-def test_a_database_that_stops_answering_costs_503s_not_hangs(tmp_path: Path, pg_url: str) -> None:
+@pytest.mark.parametrize("queue", ["store", "procrastinate"])
+def test_a_database_that_stops_answering_costs_503s_not_hangs(
+    tmp_path: Path, pg_url: str, queue: str
+) -> None:
+    """The API answers 503 in bounded time while the database hangs, and all is well after.
+    On the store queue the worker logs the outage once; on procrastinate's its queries wait
+    for the database (procrastinate sets no client-side timeout), and a job submitted after
+    the thaw is solved."""
     from sqlalchemy.engine import make_url
 
     url = make_url(pg_url)
@@ -329,6 +336,7 @@ def test_a_database_that_stops_answering_costs_503s_not_hangs(tmp_path: Path, pg
         CELLPLACE_DATABASE_URL=proxied,
         CELLPLACE_DATABASE_TIMEOUT_S="2",
         CELLPLACE_POLL_INTERVAL_S="0.2",
+        CELLPLACE_QUEUE=queue,
     )
     server = Server(tmp_path / "data", 1, tmp_path / "serve.log", env=env)
     try:
@@ -352,10 +360,15 @@ def test_a_database_that_stops_answering_costs_503s_not_hangs(tmp_path: Path, pg
             assert client.get(f"/v1/jobs/{job['id']}").status_code == 200
             assert server.api_pid() == api
             assert vm_hwm_bytes(api) - peak <= 100 * MB
+            after = client.post("/v1/jobs", json=EXAMPLE_JOB).json()
+            assert wait_done(client, after["id"])["status"] == "succeeded"
     finally:
         server.kill()
         proxy.close()
     log = server.output()
+    if queue == "procrastinate":
+        assert "Traceback" not in log, log
+        return
     outage = [line for line in log.splitlines() if "does not answer" in line]
     worker_lines = [line for line in outage if "cellplace.worker" in line]
     assert len(worker_lines) == 1, "\n".join(outage)

@@ -22,7 +22,7 @@ from sqlalchemy import create_engine, text
 
 from service.store import IdempotencyConflict, JobStatus, LeaseAnswer, Progress, Store
 from service.store.store import WORKER_LOST_PROBLEM, RobotConflict, canonical_sha256, new_ulid
-from service.store.tables import metadata
+from service.store.tables import is_store_object, metadata
 
 T = TypeVar("T")
 
@@ -92,7 +92,9 @@ def test_migrate_is_idempotent_and_the_schema_matches_the_tables(
     engine = create_engine(store_url)
     try:
         with engine.connect() as connection:
-            context = MigrationContext.configure(connection, opts={"compare_type": True})
+            context = MigrationContext.configure(
+                connection, opts={"compare_type": True, "include_name": is_store_object}
+            )
             assert compare_metadata(context, metadata) == []
             assert connection.execute(text("SELECT version_num FROM alembic_version")).all() == [
                 ("0003",)
