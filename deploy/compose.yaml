@@ -17,6 +17,7 @@ x-cellplace: &cellplace
   restart: unless-stopped
   environment: &store
     CELLPLACE_DATABASE_URL: postgresql+psycopg://cellplace:${POSTGRES_PASSWORD:?set POSTGRES_PASSWORD}@postgres:5432/cellplace
+    CELLPLACE_QUEUE: procrastinate
     CELLPLACE_LOG_LEVEL: ${CELLPLACE_LOG_LEVEL:-info}
 
 services:

@@ -57,6 +57,8 @@ spec:
                 secretKeyRef:
                   name: cellplace
                   key: CELLPLACE_DATABASE_URL
+            - name: CELLPLACE_QUEUE
+              value: procrastinate
             - name: CELLPLACE_API_KEYS
               valueFrom:
                 secretKeyRef:

@@ -1,4 +1,4 @@
-# KEDA scales the worker Deployment on the store's queue, read from PostgreSQL.
+# KEDA scales the worker Deployment on the depth of procrastinate's queue, read from PostgreSQL.
 apiVersion: keda.sh/v1alpha1
 kind: TriggerAuthentication
 metadata:
@@ -25,7 +25,7 @@ spec:
     name: cellplace-worker
   pollingInterval: 10
   cooldownPeriod: 300
-  # One warm worker: a job is claimed within CELLPLACE_POLL_INTERVAL_S, not after a pod start.
+  # One warm worker: a job is fetched at once (NOTIFY), not after a pod start.
   # 0 also works (KEDA activates the Deployment at the first queued job).
   minReplicaCount: 1
   maxReplicaCount: 10
@@ -45,13 +45,12 @@ spec:
       authenticationRef:
         name: cellplace-postgresql
       metadata:
-        # The work in the system, in our store's jobs table (service/store/tables.py; states
-        # in service/store/records.py, JobStatus): the queued jobs and the running ones (a
-        # running job whose lease ran out is claimable again). Counting the queued alone would
-        # shrink the pool while its jobs run, and a pod scaled down mid-job gives the job back.
-        # One worker process per pod solves one job at a time: one pod per job, up to
-        # maxReplicaCount. When the queue moves to procrastinate, this counts its table instead:
-        #   SELECT count(*) FROM procrastinate_jobs WHERE status IN ('todo', 'doing')
-        query: "SELECT count(*) FROM jobs WHERE status IN ('queued', 'running')"
+        # The queue's depth: procrastinate's jobs of our queue (service/queue/
+        # procrastinate_queue.py, QUEUE_NAME) waiting (todo) or running (doing). Counting the
+        # waiting alone would shrink the pool while its jobs run, and a pod scaled down mid-job
+        # gives the job back. Finished queue jobs are deleted by the workers, so the count reads
+        # an index of a small table. One worker process per pod solves one job at a time: one
+        # pod per job, up to maxReplicaCount.
+        query: "SELECT count(*) FROM procrastinate_jobs WHERE queue_name = 'cellplace' AND status IN ('todo', 'doing')"
         targetQueryValue: "1"
         activationTargetQueryValue: "0"

@@ -38,6 +38,8 @@ spec:
                 secretKeyRef:
                   name: cellplace
                   key: CELLPLACE_DATABASE_URL
+            - name: CELLPLACE_QUEUE
+              value: procrastinate
           resources:
             requests:
               cpu: 100m
