@@ -18,6 +18,11 @@ cancelled) or the claim was lost (``None``: the lease ran out and another worker
 the job was deleted; the worker drops it and writes nothing more). A worker killed mid-job
 (``kill -9``) simply stops renewing: its lease runs out and the next claim takes the job again.
 
+On the procrastinate queue (:mod:`service.queue.procrastinate_worker`) the loop is
+procrastinate's: its task hands one job id to :meth:`Worker.run_queued`, which claims that job
+with :meth:`Store.claim` and runs it through the same :meth:`Worker.run_job`; the queue's abort
+signal is one more stop test per iteration.
+
 Failures are stored as RFC 9457 problem bodies: :class:`engine.errors.InvalidJob` (what the schema
 cannot see: a deleted mesh, an unknown robot) names the field; anything else is a
 ``solver-error`` with the exception's message and no traceback. Either way the process lives on

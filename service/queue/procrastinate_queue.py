@@ -41,6 +41,7 @@ from service.settings import Settings
 if TYPE_CHECKING:
     from procrastinate.connector import BaseConnector
     from procrastinate.jobs import Job as QueueJob
+    from procrastinate.jobs import JobDeferrer
 
 log = logging.getLogger("cellplace.queue")
 
@@ -48,9 +49,11 @@ log = logging.getLogger("cellplace.queue")
 QUEUE_NAME = "cellplace"
 #: The task that runs one stored job (its only argument: ``job_id``).
 TASK_NAME = "cellplace.solve"
-#: Connections of one process's pool: an API process defers and aborts; a worker process
-#: fetches, beats its heartbeat, listens, sweeps and persists job ends.
-POOL_MAX_SIZE = 4
+#: Connections of one process's pool (procrastinate's listener has one more of its own): an
+#: API process defers and aborts, a millisecond each; a worker process fetches, beats its
+#: heartbeat, sweeps and persists a job's end, rarely two at once. A PostgreSQL server's
+#: connections are what bounds the worker count (README, "Running at scale").
+POOL_MAX_SIZE = 2
 #: A stored job must have waited this long without a queue job before a sweep defers it again
 #: (the API defers right after its commit; the sweep must not race it).
 ORPHAN_AFTER_S = 5.0
@@ -216,11 +219,16 @@ class ProcrastinateQueue:
                 self._opened = False
 
 
+def solve_deferrer(app: procrastinate.App, job_id: str) -> JobDeferrer:
+    """The deferrer of stored job ``job_id``'s task: on our queue, its id as the ``lock`` (no
+    two runs at once) and the ``queueing_lock`` (waiting at most once)."""
+    return app.configure_task(TASK_NAME, queue=QUEUE_NAME, lock=job_id, queueing_lock=job_id)
+
+
 def defer_job(app: procrastinate.App, job_id: str) -> int | None:
     """Defer the task of stored job ``job_id``; None when it is queued already."""
-    deferrer = app.configure_task(TASK_NAME, queue=QUEUE_NAME, lock=job_id, queueing_lock=job_id)
     try:
-        return int(deferrer.defer(job_id=job_id))
+        return int(solve_deferrer(app, job_id).defer(job_id=job_id))
     except queue_errors.AlreadyEnqueued:
         return None
 
@@ -240,7 +248,7 @@ async def recover(app: procrastinate.App, settings: Settings) -> tuple[int, int]
             retried += 1
             log.warning(
                 "job %s: its worker %s stopped beating; queued again",
-                job.task_kwargs,
+                job.task_kwargs.get("job_id"),
                 job.worker_id,
             )
         except queue_errors.ProcrastinateException:  # another sweep retried it first
@@ -251,11 +259,8 @@ async def recover(app: procrastinate.App, settings: Settings) -> tuple[int, int]
     )
     queued = 0
     for row in rows:
-        deferrer = app.configure_task(
-            TASK_NAME, queue=QUEUE_NAME, lock=row["id"], queueing_lock=row["id"]
-        )
         try:
-            await deferrer.defer_async(job_id=row["id"])
+            await solve_deferrer(app, row["id"]).defer_async(job_id=row["id"])
             queued += 1
             log.warning("job %s: stored but not in the queue; queued again", row["id"])
         except queue_errors.AlreadyEnqueued:

@@ -362,3 +362,28 @@ def test_sigterm_a_worker_finishes_its_job_or_hands_it_back(cell: Cell) -> None:
     assert cell.worker_of(slow) != first_worker
     cell.assert_one_result_each([quick, slow])
     cell.assert_queue_settled()
+
+
+def test_a_job_that_kills_its_worker_each_time_ends_failed_as_a_poison_job(cell: Cell) -> None:
+    cell.env["CELLPLACE_MAX_ATTEMPTS"] = "2"
+    job_id = cell.submit(slow_job())
+    command = cell.worker("w")
+    for attempt in (1, 2):
+
+        def running(attempt: int = attempt) -> bool:
+            job = cell.job(job_id)
+            return (
+                job.status is JobStatus.RUNNING
+                and job.attempts == attempt
+                and job.progress.iteration > 0
+            )
+
+        wait_for(f"attempt {attempt}", running)
+        os.kill(cell.worker_child(command), signal.SIGKILL)  # as a crashing solve would
+    (job,) = cell.wait_ended([job_id])
+    assert job.status is JobStatus.FAILED and job.attempts == 2, cell.logs()
+    assert job.error is not None and job.error["type"].endswith("/worker-lost"), job.error
+    assert "claimed 2 times" in job.error["detail"]
+    assert cell.sql("SELECT count(*) FROM results WHERE job_id = :id", id=job_id)[0][0] == 0
+    cell.assert_queue_settled()
+    assert command.poll() is None  # the supervisor lives on and restarted its worker
