@@ -84,6 +84,7 @@ WARM_UP_MODULES = (
     "engine.problem",
     "engine.boundary",
     "engine.robots.catalog",
+    "engine.robots.urdf",  # pinocchio: the engine imports it at the first URDF arm only
     "engine.search",
     "schemas.job",
 )

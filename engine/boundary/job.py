@@ -33,11 +33,9 @@ from engine.placement import VARIABLES, PlacementVariables
 from engine.positioners.catalog import load_positioner
 from engine.positioners.model import PositionerModel
 from engine.positioners.parametric import TiltRotateGeometry, TurntableGeometry, parametric
-from engine.positioners.urdf import load_urdf_positioner
 from engine.problem import Problem, SolverSettings, reference_manipulability
 from engine.robots.catalog import load_robot
 from engine.robots.model import RobotModel
-from engine.robots.urdf import load_urdf_robot
 from engine.tool import clip_segment_outside_sphere
 from engine.transforms import Array
 from schemas.job import Job
@@ -56,6 +54,10 @@ def resolve_robot(job: Job) -> RobotModel:
     ref = job.robot
     if ref.id is not None:
         return load_robot(ref.id)
+    # Imported here: URDF arms load pinocchio and the numerical IK (0.15 s of a cold start),
+    # which a catalog arm never uses.
+    from engine.robots.urdf import load_urdf_robot
+
     return load_urdf_robot(
         ref.urdf or "",
         base_link=ref.base_link,
@@ -154,6 +156,8 @@ def _positioner_model(spec: Positioner) -> PositionerModel:
     if spec.id is not None:
         return load_positioner(spec.id)
     if spec.urdf is not None:
+        from engine.positioners.urdf import load_urdf_positioner  # pinocchio: see resolve_robot
+
         return load_urdf_positioner(spec.urdf, spec.base_link or "", spec.tip_link or "")
     p = spec.parametric
     assert p is not None  # the schema asks for exactly one

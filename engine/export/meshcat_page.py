@@ -18,13 +18,11 @@ import html
 import json
 from dataclasses import dataclass, field
 from functools import cache
-from pathlib import Path
 from typing import Protocol
 
 import umsgpack
-from meshcat.commands import SetProperty
-from meshcat.path import Path as ScenePath
 
+from engine.export.meshcat_scene import PACKAGE_DIR, ScenePath, SetProperty
 from engine.transforms import Array
 
 #: Where the viewer bundle lies inside the meshcat package.
@@ -40,9 +38,7 @@ class Command(Protocol):
 @cache
 def viewer_bundle() -> str:
     """The text of ``main.min.js`` from the installed meshcat wheel (read once per process)."""
-    import meshcat
-
-    path = Path(meshcat.__file__).parent.joinpath(*VIEWER_BUNDLE)
+    path = PACKAGE_DIR.joinpath(*VIEWER_BUNDLE)
     text = path.read_text(encoding="utf-8")
     if "</script" in text.lower():  # it would end the <script> element it is inlined into
         raise RuntimeError(f"{path} contains '</script': cannot be inlined")

@@ -36,15 +36,22 @@ from dataclasses import dataclass
 
 import numpy as np
 import umsgpack
-from meshcat import geometry as g
-from meshcat.animation import Animation, AnimationClip, AnimationTrack
-from meshcat.commands import SetAnimation, SetObject, SetProperty, SetTransform
-from meshcat.path import Path
 from numpy.typing import NDArray
 
 from engine.boundary.job import resolve_positioner, resolve_robot, tool_shapes
 from engine.coordination import Coordination
 from engine.export.meshcat_page import MeshcatPage
+from engine.export.meshcat_scene import (
+    Animation,
+    AnimationClip,
+    AnimationTrack,
+    SetAnimation,
+    SetObject,
+    SetProperty,
+    SetTransform,
+)
+from engine.export.meshcat_scene import ScenePath as Path
+from engine.export.meshcat_scene import geometry as g
 from engine.mesh import TriangleMesh, decode_base64, load_mesh
 from engine.path import path_poses
 from engine.positioners.model import PositionerModel

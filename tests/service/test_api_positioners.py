@@ -118,7 +118,7 @@ def test_a_urdf_positioner_is_parsed_in_the_sandbox_and_the_job_admitted(
         raise AssertionError("a positioner's URDF was parsed in the API process")
 
     # The API process's loader fails if called; the sandbox's children have their own.
-    monkeypatch.setattr("engine.boundary.job.load_urdf_positioner", not_here)
+    monkeypatch.setattr("engine.positioners.urdf.load_urdf_positioner", not_here)
     tasks: list[tuple[str, dict[str, Any]]] = []
     call = sandbox.call
 

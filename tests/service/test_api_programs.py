@@ -244,7 +244,7 @@ def test_a_program_for_a_urdf_positioner_is_written_in_the_sandbox(
     def not_here(*args: object, **kwargs: object) -> None:
         raise AssertionError("a positioner's URDF was parsed in the API process")
 
-    monkeypatch.setattr("engine.boundary.job.load_urdf_positioner", not_here)
+    monkeypatch.setattr("engine.positioners.urdf.load_urdf_positioner", not_here)
     tasks: list[str] = []
     call = sandbox.call
 
