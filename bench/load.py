@@ -41,6 +41,7 @@ import sys
 import tempfile
 import time
 import uuid
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -84,10 +85,10 @@ def stop(process: subprocess.Popen[bytes], timeout_s: float = 60.0) -> None:
             process.wait(timeout=10)
 
 
-def wait_until(what: str, probe: object, timeout_s: float = 120.0) -> None:
+def wait_until(what: str, probe: Callable[[], bool], timeout_s: float = 120.0) -> None:
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
-        if probe():  # type: ignore[operator]
+        if probe():
             return
         time.sleep(0.2)
     raise RuntimeError(f"timed out waiting for {what}")

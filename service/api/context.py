@@ -16,7 +16,7 @@ from service.api.auth import KeyRing
 from service.api.metrics import ServiceMetrics
 from service.api.share import ShareTokens
 from service.outage import OutageLog
-from service.queue import JobQueue, StoreQueue
+from service.queue import JobQueue
 from service.sandbox import DocumentSandbox
 from service.settings import Settings
 from service.store.store import Store
@@ -48,7 +48,7 @@ class ServiceContext:
     metrics: ServiceMetrics
     workers_alive: Callable[[], int] | None
     sandbox: DocumentSandbox
-    queue: JobQueue = field(default_factory=StoreQueue)
+    queue: JobQueue
     store_outage: OutageLog = field(
         default_factory=lambda: OutageLog(logging.getLogger("cellplace.api"), "the store")
     )

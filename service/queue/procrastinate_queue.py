@@ -151,7 +151,7 @@ class ProcrastinateQueue:
         self._opened = False
         self._open_lock = threading.Lock()
 
-    def _connector(self) -> BaseConnector:
+    def _open(self) -> BaseConnector:
         """The app's connector, its pool opened on first use (not at import or app build: an
         API process that never defers holds no queue connection)."""
         with self._open_lock:
@@ -163,14 +163,14 @@ class ProcrastinateQueue:
     def enqueue(self, job_id: str) -> None:
         """Defer the job's task; a job queued already is left as it is."""
         try:
-            self._connector()
+            self._open()
             defer_job(self.app, job_id)
         except Exception as exc:  # the job is stored: the next recovery sweep queues it
             log.warning("job %s: could not be queued now (%s); a recovery sweep will", job_id, exc)
 
     def queue_job(self, job_id: str) -> int | None:
         """The id of the procrastinate job waiting for or running stored job ``job_id``."""
-        rows = self._connector().execute_query_all(query=QUEUE_JOB_SQL, job_id=job_id)
+        rows = self._open().execute_query_all(query=QUEUE_JOB_SQL, job_id=job_id)
         return int(rows[0]["id"]) if rows else None
 
     def abort(self, job_id: str) -> None:
@@ -188,7 +188,7 @@ class ProcrastinateQueue:
         if queue_job is None:
             return
         try:
-            self._connector()
+            self._open()
             self.app.job_manager.retry_job_by_id(queue_job, retry_at=datetime.now(UTC))
         except Exception as exc:  # not doing any more, or no database: the sweep sees to it
             log.warning("queue job %d: not handed back (%s); a recovery sweep will", queue_job, exc)
@@ -266,12 +266,6 @@ async def recover(app: procrastinate.App, settings: Settings) -> tuple[int, int]
         except queue_errors.AlreadyEnqueued:
             continue
     return retried, queued
-
-
-def backoff_s(failures: int, settings: Settings) -> float:
-    """Wait before restarting a procrastinate worker loop that failed ``failures`` times in a
-    row (the database is away): doubling from 0.5 s up to the recovery interval."""
-    return float(min(settings.queue_recovery_interval_s, 0.5 * 2 ** max(0, failures - 1)))
 
 
 __all__ = [

@@ -36,7 +36,6 @@ from service.queue.procrastinate_queue import (
     TASK_NAME,
     HandedBack,
     SolveRetry,
-    backoff_s,
     make_app,
     recover,
 )
@@ -52,6 +51,12 @@ FETCH_POLL_S = 5.0
 ABORT_POLL_S = 1.0
 #: How often the stop watch looks at the worker, seconds.
 STOP_WATCH_S = 0.1
+
+
+def backoff_s(failures: int, settings: Settings) -> float:
+    """Wait before restarting a procrastinate worker loop that failed ``failures`` times in a
+    row (the database is away): doubling from 0.5 s up to the recovery interval."""
+    return float(min(settings.queue_recovery_interval_s, 0.5 * 2 ** max(0, failures - 1)))
 
 
 def register_solve(app: procrastinate.App, worker: Worker, settings: Settings) -> None:
