@@ -29,9 +29,9 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.optimize import minimize
 
 from engine.constraints import Clearance
+from engine.lbfgsb import minimize_lbfgsb
 from engine.objective import Evaluation, evaluate, signed_manipulability, solve_branches
 from engine.problem import Problem
 from engine.transforms import Array, inverse, matrix_to_placement
@@ -455,18 +455,14 @@ class BranchRun:
         """The stage's inner minimisation of F at ``beta``: L-BFGS-B from ``z``, which moves to
         its minimiser (``inner_ftol`` relative decrease or ``inner_gtol`` projected gradient,
         ``inner_iterations`` at most: :class:`engine.tuning.Tuning`)."""
-        res = minimize(
+        res = minimize_lbfgsb(
             self._fun,
             self.z,
-            jac=True,
-            method="L-BFGS-B",
-            bounds=self.bounds,
+            self.bounds,
             callback=self._accepted,
-            options={
-                "maxiter": self.tuning.inner_iterations,
-                "ftol": self.tuning.inner_ftol,
-                "gtol": self.tuning.inner_gtol,
-            },
+            maxiter=self.tuning.inner_iterations,
+            ftol=self.tuning.inner_ftol,
+            gtol=self.tuning.inner_gtol,
         )
         self.z = np.asarray(res.x)
 
