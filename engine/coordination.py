@@ -22,7 +22,7 @@ import numpy as np
 from engine.path import PathSamples
 from engine.positioners.down_hand import branch_count, down_hand_angles
 from engine.positioners.model import PositionerModel
-from engine.transforms import Array, Index, axis_angle_to_matrix
+from engine.transforms import Array, Index, axis_angle_to_matrix, compose_all, compose_rows
 
 
 @dataclass(frozen=True)
@@ -158,13 +158,13 @@ class Coordination:
         computed once: its carriers and its faceplate (the last of them) come from them."""
         u = self.approach(samples)
         theta, deviation = self._angles(base, samples, u, extra)
-        frames = self.positioner.frames(theta)  # base, links, faceplate
-        plate = frames[..., -1, :, :]
+        placed = compose_rows(base, self.positioner.frames(theta))  # base, links, faceplate
+        plate = placed[..., -1, :, :]  # [table_base][faceplate(theta)], (B, S, 4, 4)
         if deviation is None:  # angle between R_base R_faceplate(theta) u and gravity
-            reached = np.einsum("bsij,sj->bsi", base[:, None, :3, :3] @ plate[..., :3, :3], u)
+            reached = np.einsum("bsij,sj->bsi", plate[..., :3, :3], u)
             deviation = np.arccos(np.clip(reached @ self.gravity, -1.0, 1.0))
-        carriers = base[:, None, None] @ frames[..., :-1, :, :]
-        return Carried((base[:, None] @ plate) @ self.fixture, theta, deviation, carriers)
+        part = compose_all(plate, self.fixture[None]).reshape(plate.shape)
+        return Carried(part, theta, deviation, placed[..., :-1, :, :])
 
     def base_for(self, part: Array, theta: Array) -> Array:
         """``(N, 4, 4)`` the positioner bases that put the part at ``part (N, 4, 4)`` with the

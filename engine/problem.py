@@ -18,7 +18,7 @@ from engine.coordination import Carried, Coordination
 from engine.path import PathSamples, quadrature_samples
 from engine.placement import PlacementVariables
 from engine.robots.model import RobotModel
-from engine.transforms import Array, compose_all, inverse, placement_matrix
+from engine.transforms import Array, compose_all, compose_along, inverse, placement_matrix
 from engine.tuning import Tuning
 
 C = TypeVar("C", bound=Constraint)
@@ -144,7 +144,7 @@ class Problem:
             carried = self.carry(X, placed, s)
             part_poses = placed if carried is None else carried.part
         if part_poses.ndim == 4:
-            return part_poses @ (s.poses @ self.tcp_inverse)
+            return compose_along(part_poses, s.poses @ self.tcp_inverse)
         return compose_all(part_poses, s.poses @ self.tcp_inverse)
 
     def coarse(self, max_segments: int) -> Problem:

@@ -166,6 +166,62 @@ def compose_all(A: Array, C: Array) -> Array:
     return out
 
 
+def compose_rows(A: Array, C: Array) -> Array:
+    """``A[b] @ C[b, m]`` for rigid transforms ``A (B, 4, 4)`` and ``C (B, ..., 4, 4)``: the shape
+    of ``C``. Each row's transform times its own stack, as numpy's broadcast ``A[:, None] @ C``,
+    in one compiled loop (only the top three rows are multiplied out)."""
+    A = np.ascontiguousarray(A, dtype=float).reshape(-1, 4, 4)
+    shape = np.shape(C)
+    C = np.ascontiguousarray(C, dtype=float).reshape(A.shape[0], -1, 4, 4)
+    out = np.empty(C.shape)
+    _compose_rows(A, C, out)
+    return out.reshape(shape)
+
+
+def compose_along(A: Array, C: Array) -> Array:
+    """``A[b, s] @ C[s]`` for rigid transforms ``A (B, S, 4, 4)`` and ``C (S, 4, 4)``:
+    ``(B, S, 4, 4)``, as numpy's broadcast ``A @ C``, in one compiled loop."""
+    A = np.ascontiguousarray(A, dtype=float)
+    C = np.ascontiguousarray(C, dtype=float).reshape(-1, 4, 4)
+    if A.ndim != 4 or A.shape[1] != C.shape[0]:
+        raise ValueError(f"compose_along: A {A.shape} and C {C.shape} do not pair along S")
+    out = np.empty(A.shape)
+    _compose_along(A, C, out)
+    return out
+
+
+@kernel
+def _compose_along(A: Array, C: Array, out: Array) -> None:  # pragma: no cover - compiled
+    for b in range(A.shape[0]):
+        for s in range(A.shape[1]):
+            for r in range(3):
+                for c in range(4):
+                    out[b, s, r, c] = (
+                        A[b, s, r, 0] * C[s, 0, c]
+                        + A[b, s, r, 1] * C[s, 1, c]
+                        + A[b, s, r, 2] * C[s, 2, c]
+                    )
+                out[b, s, r, 3] += A[b, s, r, 3]
+            out[b, s, 3, 0] = out[b, s, 3, 1] = out[b, s, 3, 2] = 0.0
+            out[b, s, 3, 3] = 1.0
+
+
+@kernel
+def _compose_rows(A: Array, C: Array, out: Array) -> None:  # pragma: no cover - compiled
+    for b in range(C.shape[0]):
+        for m in range(C.shape[1]):
+            for r in range(3):
+                for c in range(4):
+                    out[b, m, r, c] = (
+                        A[b, r, 0] * C[b, m, 0, c]
+                        + A[b, r, 1] * C[b, m, 1, c]
+                        + A[b, r, 2] * C[b, m, 2, c]
+                    )
+                out[b, m, r, 3] += A[b, r, 3]
+            out[b, m, 3, 0] = out[b, m, 3, 1] = out[b, m, 3, 2] = 0.0
+            out[b, m, 3, 3] = 1.0
+
+
 @kernel
 def _compose_all(A: Array, C: Array, out: Array) -> None:  # pragma: no cover - compiled
     for b in range(A.shape[0]):
