@@ -1,4 +1,4 @@
-"""A custom robot from URDF text: the serial chain between two links, limits, capsules, numerical IK.
+"""A custom robot from URDF text: the serial chain between two links, limits, capsules, IK.
 
 Choices (written down, as docs/architecture.md says):
 
@@ -8,6 +8,11 @@ Choices (written down, as docs/architecture.md says):
 * ``revolute`` joints use their ``<limit>``; ``continuous`` joints are revolute with limits
   +-2 pi (a finite range keeps the limit penalty and the +-2 pi copies well defined); prismatic,
   planar and floating joints are refused (the engine's chain is revolute only).
+* IK: where the chain has the kinematics of a UR arm or of an ortho-parallel arm with a spherical
+  wrist (OPW), :func:`engine.kinematics.closed_form.fit_closed_form` identifies the parameters
+  and the closed form of the catalog arms solves it, once the fitted model's forward kinematics
+  matches the chain's to 1e-9 (the model's ``source`` says so); every other chain (and any
+  chain with ``closed_form=False``) gets the numerical IK.
 * The optimiser needs a 6 x n Jacobian of full row rank: 6 or 7 joints are required.
   :func:`read_urdf_chain` is the parse and chain walk alone, with the count left to its
   caller: :mod:`engine.positioners.urdf` reads a positioner's 1 or 2 joints through it.
@@ -31,6 +36,13 @@ import pinocchio as pin
 
 from engine.errors import InvalidJob
 from engine.kinematics.chain import SerialChain
+from engine.kinematics.closed_form import (
+    FIT_TOL,
+    ClosedFormSolver,
+    fit_closed_form,
+    fitted_solver,
+    singular_joints_and_reach,
+)
 from engine.kinematics.numerical import NumericalIKSolver
 from engine.robots.catalog import self_collision_pairs
 from engine.robots.model import Capsule, LinkShape, RobotModel
@@ -315,12 +327,19 @@ def load_urdf_robot(
     tip_link: str = "tool0",
     robot_id: str = "custom",
     max_bytes: int = 2_000_000,
+    closed_form: bool = True,
 ) -> RobotModel:
     """Build a :class:`RobotModel` from URDF text for the chain ``base_link`` -> ``tip_link``.
 
     The text is checked by :func:`engine.robots.urdf_bounds.check_urdf` first (size, entity
     declarations, XML nesting, link / joint counts, tree shape and depth, ``tip_link`` below
     ``base_link``), then read by pinocchio, then walked from ``tip_link`` up to ``base_link``.
+
+    IK: the closed form of the UR or OPW family where
+    :func:`~engine.kinematics.closed_form.fit_closed_form` identifies the chain as one (with
+    the family's singular joints, reach and closed-form det J, as the catalog gives them), else
+    the numerical IK; ``closed_form=False`` always takes the numerical IK. ``source`` names
+    which, and why no closed form fitted.
 
     Raises:
         InvalidJob: field ``robot.urdf``, when the text is too large, not XML, beyond the bounds
@@ -333,10 +352,30 @@ def load_urdf_robot(
     root, chain, lo, hi, vel = read.root, read.chain, read.lower, read.upper, read.velocity
     names = [j.name for j in read.moving]
     capsules, shapes, notes = _collision_shapes(read.links, read.placements)
-    pin_model = build_pinocchio_model(chain, lo, hi, vel, names)
     source = f"URDF robot '{root.get('name', '')}', chain {base_link} -> {tip_link}"
     if notes:
         source += f"; collision meshes ignored (no capsule): {', '.join(notes)}"
+    fitted = fit_closed_form(chain, lo, hi) if closed_form else None
+    ik: ClosedFormSolver | NumericalIKSolver
+    if fitted is not None and fitted.fit is not None:
+        fit = fitted.fit
+        solver = fitted_solver(fit, chain, lo, hi)
+        ik, det_jacobian = solver, solver.det_jacobian
+        singular, reach = singular_joints_and_reach(fit)
+        source += (
+            f"; closed-form {fit.family.upper()} IK (fitted, FK checked to {FIT_TOL:g}: "
+            f"{fit.describe()})"
+        )
+    else:
+        pin_model = build_pinocchio_model(chain, lo, hi, vel, names)
+        ik, det_jacobian = NumericalIKSolver(pin_model, chain=chain), None
+        singular, reach = {}, _reach(chain)
+        why = (
+            "; ".join(f"not {k.upper()}: {v}" for k, v in fitted.refused.items())
+            if fitted is not None
+            else "closed form not asked for"
+        )
+        source += f"; numerical IK ({why})"
     pairs = (
         self_collision_pairs(chain, capsules, lo, hi) if capsules else np.zeros((0, 2), dtype=int)
     )
@@ -349,13 +388,14 @@ def load_urdf_robot(
         velocity=vel,
         capsules=capsules,
         self_pairs=pairs,
-        ik=NumericalIKSolver(pin_model, chain=chain),
-        singular_joints={},
-        reach=_reach(chain),
+        ik=ik,
+        singular_joints=singular,
+        reach=reach,
         vendor="",
         source=source,
         joint_names=tuple(names),
         shapes=shapes,
+        det_jacobian=det_jacobian,
     )
 
 

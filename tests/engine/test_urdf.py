@@ -12,6 +12,7 @@ import pytest
 from engine import solve_job
 from engine.errors import InvalidJob
 from engine.kinematics.numerical import NumericalIKSolver
+from engine.kinematics.ur import URSolver
 from engine.robots.catalog import load_robot
 from engine.robots.urdf import load_urdf_robot
 from engine.robots.urdf_bounds import (
@@ -88,8 +89,8 @@ def test_urdf_ur5_forward_matches_catalog() -> None:
     assert np.max(np.abs(robot.chain.forward(q) - ur5.chain.forward(q))) < 1e-12
     assert np.allclose(robot.lower, ur5.lower) and np.allclose(robot.upper, ur5.upper)
     assert np.allclose(robot.velocity, ur5.velocity)
-    assert robot.id == "my_ur5" and isinstance(robot.ik, NumericalIKSolver)
-    assert "link_4/mesh" in robot.source
+    assert robot.id == "my_ur5" and isinstance(robot.ik, URSolver)  # a UR: its closed form
+    assert "closed-form UR IK" in robot.source and "link_4/mesh" in robot.source
 
 
 def test_urdf_capsules_from_primitives() -> None:
@@ -108,7 +109,7 @@ def test_urdf_capsules_from_primitives() -> None:
 
 
 def test_urdf_numerical_ik_solves_catalog_poses() -> None:
-    robot = load_urdf_robot(ur5_urdf())
+    robot = load_urdf_robot(ur5_urdf(), closed_form=False)
     ur5 = load_robot("ur5")
     q0 = np.array([0.2, -1.0, 1.2, -1.5, -1.4, 0.3])
     path = q0 + np.linspace(0, 0.2, 10)[:, None]
@@ -124,7 +125,7 @@ def test_out_of_reach_pose_stops_early_at_the_nearest_reachable_pose(monkeypatch
     its steps stop gaining instead of running all its iterations."""
     from engine.kinematics import numerical
 
-    robot = load_urdf_robot(ur5_urdf())
+    robot = load_urdf_robot(ur5_urdf(), closed_form=False)
     target = np.eye(4)
     target[:3, 3] = [1.4, 0.2, 0.5]  # the UR5 reaches about 0.85 m
     _, residual, ok, early_steps = robot.ik._solve_pose(target, robot.ik.seeds[0])
@@ -164,10 +165,14 @@ def test_errors_name_the_problem() -> None:
 
 
 @pytest.mark.slow
-def test_an_arm_from_urdf_solves_the_box_seam_end_to_end(recheck) -> None:
+def test_an_arm_from_urdf_solves_the_box_seam_end_to_end(recheck, monkeypatch) -> None:
     """A custom arm (the UR5 written as URDF, numerical IK) solves part of the paper's box seam;
     the answer re-checks against the catalog UR5's kinematics, which the URDF loader does not
-    use."""
+    use. (The UR5's closed form is kept out: this is the numerical IK's job path.)"""
+    from engine.kinematics.closed_form import FitResult
+    from engine.robots import urdf
+
+    monkeypatch.setattr(urdf, "fit_closed_form", lambda *args: FitResult(None, {}))
     raw = json.loads((EXAMPLES / "paper_box_seam.json").read_text())
     raw["robot"] = {"urdf": ur5_urdf()}
     raw["path"]["frames"] = raw["path"]["frames"][:9]  # the seam's first 8 segments: a short test
@@ -188,7 +193,7 @@ def test_gradient_step_follows_the_ik_precision() -> None:
 
     catalog = build_problem(parse_job((EXAMPLES / "paper_box_seam.json").read_text()))
     assert fd_step(catalog) == catalog.settings.tuning.fd_step == 1e-6
-    custom = replace(catalog, robot=load_urdf_robot(ur5_urdf()))
+    custom = replace(catalog, robot=load_urdf_robot(ur5_urdf(), closed_form=False))
     assert fd_step(custom) == pytest.approx(1e-5)
 
 
@@ -220,7 +225,7 @@ def test_compiled_rotation_log_matches_rotation_vector() -> None:
 def test_batched_ik_of_a_urdf_arm_solves_its_paths_and_survives_bad_poses() -> None:
     """solve_paths' compiled LM: reachable paths solved to 1e-10, poses beyond reach NaN with
     a residual, a NaN pose NaN without raising."""
-    robot = load_urdf_robot(ur5_urdf())
+    robot = load_urdf_robot(ur5_urdf(), closed_form=False)
     ur5 = load_robot("ur5")
     rng = np.random.default_rng(1)
     B, S = 6, 10
@@ -249,7 +254,7 @@ def test_numerical_ik_answers_do_not_depend_on_the_batch_size(n_paths: int) -> N
 
     from engine.kinematics.numerical import serial_chain
 
-    robot = load_urdf_robot(ur5_urdf())
+    robot = load_urdf_robot(ur5_urdf(), closed_form=False)
     ur5 = load_robot("ur5")
     rng = np.random.default_rng(4)
     q0 = np.array([0.2, -1.0, 1.2, -1.5, -1.4, 0.3]) + rng.uniform(-0.4, 0.4, size=(5, 1, 6))
