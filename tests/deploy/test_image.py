@@ -212,11 +212,11 @@ def test_serve_in_the_image_passes_its_healthcheck_solves_and_stops_on_sigterm(
         )  # fmt: skip
         assert checked.returncode == 0, checked.stderr
 
-        # A job over HTTP, then SIGTERM to PID 1 while it runs (a robot from URDF: the
-        # numerical IK, about 1.5 s of solving).
+        # A job over HTTP, then SIGTERM to PID 1 while it runs (a robot from URDF whose wrist
+        # is off the UR structure: the numerical IK, about 1.5 s of solving).
         job = json.loads((EXAMPLES / "paper_box_seam.json").read_text())
         job["robot"] = {
-            "urdf": catalog_as_urdf("ur5"),
+            "urdf": catalog_as_urdf("ur5", wrist_offset_m=0.02),
             "base_link": "base_link",
             "tip_link": "tool0",
         }
