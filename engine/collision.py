@@ -14,30 +14,36 @@ say a pair might be close. This module does the same, batched over path samples:
   environment boxes in the robot base frame, and carried boxes: boxes fixed in a moving carrier
   frame (a positioner's base, tilting frame and faceplate, sec. 8.1) whose poses in the robot base
   frame are given per sample.
-* Prefilter, vectorised in numpy over samples x shapes x obstacles, in two stages. First the
-  paper's test: the shape's bounding sphere against the obstacle's oriented box (eq. 14; the
-  part's bounding box for a mesh part; sphere against sphere, eq. 13, for self pairs). Survivors
-  are then covered by ``K`` probe spheres (several small spheres per shape, so the bound is tight
-  for long links) and tested the same way. Signed point-box distance is 1-Lipschitz, so either
-  bound is a lower bound of the shape-obstacle distance. A pair whose bound is ``>= exact_below``
-  is not sent to coal; the bound is reported instead.
-* Exact: capsule-capsule self pairs in closed form (numpy, every pair, every sample); every other
-  pair by coal's signed distance (GJK/EPA), with reused geometries, requests and transforms.
+* Prefilter, in two stages, compiled (:func:`engine.sphere_bounds.scene_bounds`, one call per
+  batch, looping over samples x shapes x obstacles). First the paper's test: the shape's
+  bounding sphere against the obstacle's oriented box (eq. 14; the part's bounding box for a
+  mesh part; sphere against sphere, eq. 13, for self pairs). Survivors are then covered by ``K``
+  probe spheres (several small spheres per shape, so the bound is tight for long links) and
+  tested the same way. Signed point-box distance is 1-Lipschitz, so either bound is a lower bound
+  of the shape-obstacle distance. A pair whose bound is ``>= exact_below`` is not queried
+  exactly; the bound is reported instead.
+* Exact: in the same kernel, in closed form, capsule-capsule self pairs (every pair, every
+  sample) and capsule (or sphere) against a box (the environment's, a box part, carried boxes);
+  every other pair (a box shape, a mesh part) by coal's signed distance (GJK/EPA), with reused
+  geometries, requests and transforms.
 
 Sign convention everywhere: positive = clearance (metres), negative = penetration. For convex
 pairs that go through coal the negative value is coal's translational penetration depth (EPA);
 for capsule-capsule it is the distance of the two segments minus both radii (the overlap of the
-swept spheres along their closest points), which is continuous through contact. Non-convex
-meshes: see :class:`PartGeometry`.
+swept spheres along their closest points), which is continuous through contact; for capsule-box
+it is the exact penetration depth (the segment's separating-axis depth plus the radius, or the
+radius minus the segment's distance), the value EPA converges to. Non-convex meshes: see
+:class:`PartGeometry`.
 
 Layout: :class:`CollisionScene` builds, once, the moving shapes' constants (``_ShapeSet``: coal
 geometry, probe axes, bounding spheres; the tool's shapes are among them, marked ``is_tool``) and
 one small type per kind of obstacle: ``_EnvironmentBoxes``, ``_PartObstacle`` (its exact step
 chosen by the part's kind: box / convex / solid / surface), ``_SelfPairs`` (capsule pairs in
 closed form, pairs with a box by coal) and ``_CarriedBoxes`` (one box ``_PartObstacle`` per
-carried box, placed by its carrier's pose). Each call places the shapes (``_ShapeSet.place``), and each
-obstacle type screens its pairs (``_screen``: bounding spheres, then probes) and queries the rest
-exactly (``_CoalQuery``); ``CollisionScene._table`` caps and collects the results.
+carried box, placed by its carrier's pose). Each call checks the frames (``_ShapeSet.place``),
+gets every bound and closed-form distance from one kernel call, and each obstacle type queries
+the rest exactly (``_CoalQuery``); ``CollisionScene._table`` caps and collects the
+results.
 
 Reported values obey one rule: a value below the threshold ``min(exact_below, cutoff)`` is the
 exact distance; a value at or above it is a lower bound (``threshold <= reported <= true``).
@@ -50,7 +56,7 @@ silently returns the previous pair's distance.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any, Literal, NamedTuple, Protocol
 
@@ -60,7 +66,7 @@ from scipy.spatial import ConvexHull, QhullError
 
 from engine.robots.model import Capsule
 from engine.segments import segment_distance as segment_distance
-from engine.segments import segment_distance_parts
+from engine.sphere_bounds import scene_bounds
 from engine.transforms import Array, inverse
 
 #: Probe spheres per moving shape in the second prefilter stage: a capsule of length L is
@@ -69,6 +75,9 @@ PROBES_PER_SHAPE = 4
 
 # Points x triangles per chunk of the winding-number inside test (memory, not speed).
 _WINDING_CHUNK = 2_000_000
+
+# The kernel's per-sample boxes of a scene with no part and no carried boxes: pose, half, exact.
+_NO_BOXES = (np.zeros((0, 0, 4, 4)), np.zeros((0, 3)), np.zeros((0, 0), dtype=bool))
 
 
 class TriangleMeshLike(Protocol):
@@ -553,6 +562,7 @@ class _ShapeSet:
         ks: ``(K,)`` probe positions along the axis, in (0, 1).
         is_capsule: ``(M,)`` True for capsules and spheres.
         radius: ``(M,)`` capsule radius (0 for boxes).
+        seg_len2: ``(M,)`` squared axis length ``|a1 - a0|^2`` (rigid: a constant).
     """
 
     def __init__(self, moving: tuple[MovingShape, ...]) -> None:
@@ -563,7 +573,7 @@ class _ShapeSet:
         self.frame = np.array([s.frame for s in moving], dtype=np.int64)
         self.tool = np.array([s.is_tool for s in moving], dtype=bool)
         self.is_capsule = np.array([s.kind == "capsule" for s in moving], dtype=bool)
-        self.radius = np.array([s.radius for s in moving])
+        self.radius = np.array([s.radius for s in moving], dtype=float)
         self.geom_pose = np.empty((M, 4, 4))
         self.axis = np.empty((M, 2, 3))
         self.probe_r = np.empty(M)
@@ -578,14 +588,11 @@ class _ShapeSet:
             self.probe_r[i] = c.probe_radius
             self.thick[i] = c.half_thickness
             self.bs_r[i] = c.sphere_radius
+        self.seg_len2 = np.sum((self.axis[:, 1] - self.axis[:, 0]) ** 2, axis=1)
         self.ks = (np.arange(K) + 0.5) / K
 
     def place(self, F: Array, threshold: float) -> _Batch:
-        """The shapes of one batch in the base frame: frames, probe axes and sphere centres.
-
-        Args:
-            F: ``(N, F, 4, 4)`` robot frames.
-            threshold: the batch's exact-distance threshold.
+        """The batch of frames ``F (N, F, 4, 4)`` at the exact-distance ``threshold``.
 
         Raises:
             ValueError: a shape's frame index out of range of ``F``.
@@ -595,82 +602,27 @@ class _ShapeSet:
                 f"shape '{self.names[int(np.argmax(self.frame))]}' uses frame "
                 f"{int(self.frame.max())}; frames has {F.shape[1]} (0..{F.shape[1] - 1})"
             )
-        Fm = F[:, self.frame]  # (N, M, 4, 4)
-        # Shape axes in the base frame, written out per component: numpy's matmul and einsum
-        # are several times slower on stacks of tiny matrices than six broadcast products.
-        R, t = Fm[..., :3, :3], Fm[..., :3, 3]
-        ax = self.axis
-        w0 = R[..., 0] * ax[:, 0, 0:1] + R[..., 1] * ax[:, 0, 1:2] + R[..., 2] * ax[:, 0, 2:3] + t
-        w1 = R[..., 0] * ax[:, 1, 0:1] + R[..., 1] * ax[:, 1, 1:2] + R[..., 2] * ax[:, 1, 2:3] + t
-        axes = _ShapeAxes(w0, w1 - w0, self.ks, self.probe_r)
-        return _Batch(
-            frames=Fm,
-            axes=axes,
-            center=w0 + 0.5 * axes.d,
-            geom_pose=self.geom_pose,
-            threshold=threshold,
-        )
+        return _Batch(frames=F, frame=self.frame, geom_pose=self.geom_pose, threshold=threshold)
 
 
 # --------------------------------------------------------------------------------------------
-# Prefilter (sec. 4, eq. 13-14)
+# Prefilter (sec. 4, eq. 13-14): engine.sphere_bounds.scene_bounds; the rest goes to coal
 # --------------------------------------------------------------------------------------------
-
-
-def _point_box_signed(local: Array, half: Array) -> Array:
-    """Signed distance of points (box coordinates) to a centred box (eq. 14 without the radius)."""
-    q = np.abs(local) - half
-    outside = np.sqrt(np.sum(np.maximum(q, 0.0) ** 2, axis=-1))
-    return outside + np.minimum(np.max(q, axis=-1), 0.0)
-
-
-@dataclass(frozen=True)
-class _ShapeAxes:
-    """World axes of all shapes for one batch: probe k of shape m in sample n is at
-    ``w0[n, m] + ks[k] * d[n, m]`` with radius ``probe_r[m]`` (the shape is inside their union)."""
-
-    w0: Array  # (N, M, 3)
-    d: Array  # (N, M, 3)
-    ks: Array  # (K,)
-    probe_r: Array  # (M,)
-
-    def probes(self, n: Array, m: Array) -> Array:
-        """Probe centres ``(S, K, 3)`` of the (sample, shape) pairs ``n, m``."""
-        return self.w0[n, m][:, None, :] + self.ks[:, None] * self.d[n, m][:, None, :]
-
-    def box_bound(self, n: Array, m: Array, R: Array, t: Array, half: Array) -> Array:
-        """Lower bound ``(S,)`` of shape-to-box distances: eq. 14 on each probe, minimum.
-
-        The signed point-box distance is 1-Lipschitz, so no point of a probe sphere is closer to
-        the box than its centre's distance minus its radius, and the shape lies in the spheres.
-        """
-        local = np.matmul(self.probes(n, m) - t[:, None, :], R)  # (S, K, 3) in box frames
-        return np.min(_point_box_signed(local, half[:, None, :]), axis=1) - self.probe_r[m]
-
-    def pair_bound(self, n: Array, a: Array, b: Array) -> Array:
-        """Lower bound ``(S,)`` of shape-to-shape distances: eq. 13 on every probe sphere of
-        shape ``a`` against every probe of shape ``b`` in sample ``n``, minimum."""
-        ca, cb = self.probes(n, a), self.probes(n, b)
-        gap = np.linalg.norm(ca[:, :, None] - cb[:, None], axis=-1)
-        gap -= self.probe_r[a, None, None] + self.probe_r[b, None, None]
-        return gap.reshape(n.size, -1).min(axis=1)
 
 
 @dataclass(frozen=True)
 class _Batch:
-    """The moving shapes of one :meth:`CollisionScene.distances` call, in the base frame.
+    """The robot frames of one :meth:`CollisionScene.distances` call.
 
     Attributes:
-        frames: ``(N, M, 4, 4)`` each shape's robot frame per sample.
-        axes: the probe axes (second prefilter stage).
-        center: ``(N, M, 3)`` bounding-sphere centres (first prefilter stage, eq. 13-14).
+        frames: ``(N, F, 4, 4)`` robot frames per sample (C-contiguous float).
+        frame: ``(M,)`` robot frame of each shape.
         geom_pose: ``(M, 4, 4)`` coal frame of each shape in its robot frame.
         threshold: ``min(exact_below, cutoff)``: bounds at or above it are reported as they are.
     """
 
     frames: Array
-    axes: _ShapeAxes
-    center: Array
+    frame: Array
     geom_pose: Array
     threshold: float
 
@@ -681,27 +633,7 @@ class _Batch:
 
     def coal_poses(self, n: Array, m: Array) -> Array:
         """``(S, 4, 4)`` base-frame poses of the coal geometries of the (sample, shape) pairs."""
-        return self.frames[n, m] @ self.geom_pose[m]
-
-
-def _screen(bound: Array, threshold: float, tighter: Callable[..., Array]) -> tuple[Array, ...]:
-    """The two-stage prefilter: the pairs that still need an exact query.
-
-    ``bound`` holds every pair's first-stage lower bound (bounding spheres, eq. 13-14), one axis
-    per index (sample, shape[, obstacle]). Where it is below ``threshold`` it is replaced, in
-    place, by ``tighter(*index)``, the probe spheres' bound. Pairs at or above the threshold keep
-    their bound as the reported value.
-
-    Returns:
-        The index arrays of the pairs whose bound is still below ``threshold``.
-    """
-    index = np.nonzero(bound < threshold)
-    if index[0].size:
-        tight = tighter(*index)
-        bound[index] = tight
-        keep = tight < threshold
-        index = tuple(i[keep] for i in index)
-    return index
+        return self.frames[n, self.frame[m]] @ self.geom_pose[m]
 
 
 class _CoalQuery:
@@ -729,61 +661,52 @@ class _CoalQuery:
 
 
 class _EnvironmentBoxes:
-    """Shapes vs the fixed boxes of the cell (eq. 12's other objects of the workspace)."""
+    """Shapes vs the fixed boxes of the cell (eq. 12's other objects of the workspace).
+
+    :func:`~engine.sphere_bounds.scene_bounds` bounds every pair (bounding spheres, probes,
+    eq. 14) and finishes the capsules' exactly; the box shapes' pairs below the threshold go to
+    coal here.
+    """
 
     def __init__(self, boxes: tuple[FixedBox, ...], shapes: _ShapeSet) -> None:
         self.count = E = len(boxes)
         self._shapes = shapes
-        self.pose = (
+        self.pose = np.ascontiguousarray(
             np.stack([np.asarray(b.pose, float) for b in boxes]) if E else np.zeros((0, 4, 4))
         )
-        self.half = (
+        self.half = np.ascontiguousarray(
             np.stack([np.asarray(b.size, float) / 2.0 for b in boxes]) if E else np.zeros((0, 3))
         )
         self._inv = inverse(self.pose) if E else self.pose
-        # Row-vector form of p -> R_e^T (p - t_e) for all boxes at once: p @ [R_0 .. R_E] - t R.
-        self._Rcat = np.concatenate(list(self.pose[:, :3, :3]), axis=1) if E else np.zeros((3, 0))
-        self._tloc = np.einsum("ej,eji->ei", self.pose[:, :3, 3], self.pose[:, :3, :3]).reshape(-1)
+        #: ``(M, E)`` pairs the kernel finishes exactly (capsule vs box).
+        self.exact = np.ascontiguousarray(np.repeat(shapes.is_capsule[:, None], E, axis=1))
+        self._coal = bool(E) and not bool(np.all(shapes.is_capsule))
         # ComputeDistance keeps raw pointers to its geometries: the scene must own them.
         self._geoms = [coal.Box(*np.asarray(b.size, float)) for b in boxes]
         # ComputeDistance functors cache the pair's dispatch; one per (shape, box).
         self._fn = [[coal.ComputeDistance(g, eg) for eg in self._geoms] for g in shapes.geoms]
         self._static: Array | None = None
 
-    def distances(self, batch: _Batch, query: _CoalQuery) -> tuple[Array, Array]:
+    def distances(self, batch: _Batch, lb: Array, query: _CoalQuery) -> tuple[Array, Array]:
         """``(N, M)`` distance of each shape to its nearest box, and ``(N, M)`` which box.
 
-        Bounding spheres, then probes (eq. 14), then the cached base-frame table, then coal.
+        ``lb (N, M, E)``: the kernel's values; the box shapes' pairs below the threshold are
+        replaced by the cached base-frame table or by coal.
         """
         N, M, E = batch.samples, self._shapes.count, self.count
         if not (E and M):
             return np.full((N, M), math.inf), np.full((N, M), -1, dtype=np.int64)
-        lb = self._sphere_bounds(batch)
-        n, m, e = _screen(lb, batch.threshold, self._probe_bounds(batch))
-        n, m, e = self._fill_static(lb, n, m, e, query)
-        if n.size:
-            rel = self._inv[e] @ batch.coal_poses(n, m)
-            fns, distance = self._fn, query.distance
-            for i, (ni, mi, ei) in enumerate(zip(n.tolist(), m.tolist(), e.tolist())):
-                lb[ni, mi, ei] = distance(fns[mi][ei], rel[i])
+        if self._coal:
+            n, m, e = np.nonzero((lb < batch.threshold) & ~self.exact[None])
+            n, m, e = self._fill_static(lb, n, m, e, query)
+            if n.size:
+                rel = self._inv[e] @ batch.coal_poses(n, m)
+                fns, distance = self._fn, query.distance
+                for i, (ni, mi, ei) in enumerate(zip(n.tolist(), m.tolist(), e.tolist())):
+                    lb[ni, mi, ei] = distance(fns[mi][ei], rel[i])
+        if E == 1:
+            return lb[:, :, 0], np.zeros((N, M), dtype=np.int64)
         return np.min(lb, axis=2), np.argmin(lb, axis=2)
-
-    def _sphere_bounds(self, batch: _Batch) -> Array:
-        """``(N, M, E)`` eq. 14: each shape's bounding sphere against each box."""
-        N, M, E = batch.samples, self._shapes.count, self.count
-        # One (N*M, 3) @ (3, 3E) product moves every centre into every box's frame.
-        local = (batch.center.reshape(-1, 3) @ self._Rcat - self._tloc).reshape(N, M, E, 3)
-        return _point_box_signed(local, self.half) - self._shapes.bs_r[:, None]
-
-    def _probe_bounds(self, batch: _Batch) -> Callable[[Array, Array, Array], Array]:
-        """The second prefilter stage: eq. 14 on the probe spheres of (sample, shape, box)."""
-
-        def bound(n: Array, m: Array, e: Array) -> Array:
-            return batch.axes.box_bound(
-                n, m, self.pose[e, :3, :3], self.pose[e, :3, 3], self.half[e]
-            )
-
-        return bound
 
     def _fill_static(
         self, lb: Array, n: Array, m: Array, e: Array, query: _CoalQuery
@@ -817,6 +740,10 @@ class _EnvironmentBoxes:
 class _PartObstacle:
     """Shapes vs the part (eq. 18), placed per sample; the exact step depends on the part's kind.
 
+    The kernel bounds every pair by the part's box (bounding spheres, probes, eq. 14); for a box
+    part it also finishes the capsules exactly. The pairs left below the threshold go to the
+    exact step of the part's kind:
+
     * "box" and "convex": coal's signed distance to the box / the hull (:meth:`_exact_convex`).
     * "surface": the hull distance as a bound, then the BVH surface distance (:meth:`_exact_surface`).
     * "solid": as "surface", then the inside test (:meth:`_exact_solid`, :meth:`_inside`).
@@ -827,6 +754,12 @@ class _PartObstacle:
     def __init__(self, part: PartGeometry, shapes: _ShapeSet) -> None:
         self.part = part
         self._shapes = shapes
+        self.half = np.asarray(part.box_half, dtype=float)
+        #: ``(M,)`` shapes the kernel finishes exactly (capsules vs a box part).
+        self.exact = (
+            shapes.is_capsule.copy() if part.kind == "box" else np.zeros_like(shapes.is_capsule)
+        )
+        self._all_exact = bool(np.all(self.exact))
         self._fn_hull: list[Any] = []
         self._fn_bvh: list[Any] = []
         if part.hull is not None:
@@ -841,26 +774,25 @@ class _PartObstacle:
         }
         self._exact = exact.get(part.kind, self._exact_surface)
 
-    def distances(self, batch: _Batch, P: Array, query: _CoalQuery) -> Array:
+    def box_poses(self, P: Array) -> Array:
+        """``(N, 4, 4)`` base-frame poses of the part's box at part poses ``P (N, 4, 4)``."""
+        return P @ self.part.box_pose
+
+    def distances(
+        self, batch: _Batch, out: Array, P: Array, box_w: Array, query: _CoalQuery
+    ) -> Array:
         """``(N, M)`` signed distance of each shape to the part at poses ``P (N, 4, 4)``.
 
-        Bounding spheres vs the part's box (eq. 14), the probes of the survivors, then the exact
-        step of the part's kind.
+        ``out (N, M)``: the kernel's values (bounds; exact for the pairs it finishes), completed
+        here in place by the exact step of the part's kind; ``box_w``: :meth:`box_poses`.
         """
-        part = self.part
-        box_w = P @ part.box_pose  # (N, 4, 4)
-        local = np.matmul(batch.center - box_w[:, None, :3, 3], box_w[:, :3, :3])
-        out = _point_box_signed(local, part.box_half) - self._shapes.bs_r  # eq. 14
-
-        def probe_bound(n: Array, m: Array) -> Array:
-            half = np.broadcast_to(part.box_half, (n.size, 3))
-            return batch.axes.box_bound(n, m, box_w[n, :3, :3], box_w[n, :3, 3], half)
-
-        n, m = _screen(out, batch.threshold, probe_bound)
+        if self._all_exact:
+            return out
+        n, m = np.nonzero((out < batch.threshold) & ~self.exact)
         if n.size == 0:
             return out
         # Shapes in the coal frame of the part's geometry: the box's own frame, else part coords.
-        obstacle = box_w if part.kind == "box" else P
+        obstacle = box_w if self.part.kind == "box" else P
         rel = inverse(obstacle[n]) @ batch.coal_poses(n, m)
         self._exact(out, n, m, rel, batch.threshold, query)
         return out
@@ -937,9 +869,9 @@ class _CarriedBoxes:
 
     Each box is a box part (:meth:`PartGeometry.from_box` at its pose in the carrier frame)
     placed per sample by its carrier's pose, so :class:`_PartObstacle` measures it: the same
-    prefilter (eq. 14, then probes) and the same exact step (coal's signed box distance) as the
-    part. Unlike the environment's boxes there is no cached table for base-frame shapes: the
-    carriers move.
+    prefilter (eq. 14, then probes, in the kernel) and the same exact step (capsules in the
+    kernel, coal's signed box distance for box shapes) as the part. Unlike the environment's
+    boxes there is no cached table for base-frame shapes: the carriers move.
     """
 
     def __init__(self, boxes: tuple[CarriedBox, ...], shapes: _ShapeSet) -> None:
@@ -952,26 +884,43 @@ class _CarriedBoxes:
             _PartObstacle(PartGeometry.from_box(b.size, b.pose, b.name), shapes) for b in boxes
         ]
 
-    def distances(self, batch: _Batch, C: Array, query: _CoalQuery) -> tuple[Array, Array]:
+    def box_poses(self, C: Array) -> list[Array]:
+        """Each box's ``(N, 4, 4)`` base-frame poses at carrier poses ``C (N, C, 4, 4)``."""
+        return [box.box_poses(C[:, c]) for box, c in zip(self._boxes, self.carriers)]
+
+    @property
+    def halves(self) -> list[Array]:
+        """Each box's ``(3,)`` half extents."""
+        return [box.half for box in self._boxes]
+
+    @property
+    def exact(self) -> list[Array]:
+        """Each box's ``(M,)`` shapes the kernel finishes exactly."""
+        return [box.exact for box in self._boxes]
+
+    def distances(
+        self, batch: _Batch, out: Array, C: Array, box_w: list[Array], query: _CoalQuery
+    ) -> tuple[Array, Array]:
         """``(N, M)`` distance of each shape to its nearest carried box, and which box.
 
         Args:
             batch: the placed shapes.
+            out: ``(B, N, M)`` the kernel's values per box (completed in place).
             C: ``(N, C, 4, 4)`` carrier poses in the base frame per sample.
+            box_w: :meth:`box_poses`.
             query: the scene's coal query.
         """
         N, M = batch.samples, self._shapes.count
         if not (self.count and M):
             return np.full((N, M), math.inf), np.full((N, M), -1, dtype=np.int64)
-        per_box = np.stack(
-            [box.distances(batch, C[:, c], query) for box, c in zip(self._boxes, self.carriers)],
-            axis=2,
-        )
-        return np.min(per_box, axis=2), np.argmin(per_box, axis=2)
+        for i, (box, c) in enumerate(zip(self._boxes, self.carriers)):
+            box.distances(batch, out[i], C[:, c], box_w[i], query)
+        return np.min(out, axis=0), np.argmin(out, axis=0)
 
 
 class _SelfPairs:
-    """The robot against itself (eq. 19): capsule-capsule pairs in closed form, the rest by coal."""
+    """The robot against itself (eq. 19): capsule-capsule pairs in closed form (in the kernel,
+    every pair, every sample), the rest bounded by the kernel's spheres and finished by coal."""
 
     def __init__(self, pairs: Array, shapes: _ShapeSet) -> None:
         self.count = pairs.shape[0]
@@ -980,60 +929,34 @@ class _SelfPairs:
             if pairs.size
             else np.zeros(0, bool)
         )
-        self._cc = np.nonzero(both)[0]
+        #: ``(P,)`` shape indices of each pair and whether both are capsules (kernel inputs).
+        self.a = np.ascontiguousarray(pairs[:, 0], dtype=np.int64)
+        self.b = np.ascontiguousarray(pairs[:, 1], dtype=np.int64)
+        self.cc = np.ascontiguousarray(both)
         self._co = np.nonzero(~both)[0]
-        self._cc_a, self._cc_b = pairs[self._cc, 0], pairs[self._cc, 1]
-        self._rad_sum = shapes.radius[self._cc_a] + shapes.radius[self._cc_b]
-        # Rigid links keep their lengths: |d|^2 of each segment is a constant of the scene.
-        seg_len2 = np.sum((shapes.axis[:, 1] - shapes.axis[:, 0]) ** 2, axis=1)
-        self._cc_aa, self._cc_ee = seg_len2[self._cc_a], seg_len2[self._cc_b]
-        self._co_a, self._co_b = pairs[self._co, 0], pairs[self._co, 1]
-        self._bs_r = shapes.bs_r
         geoms = shapes.geoms
         self._fn = [
             coal.ComputeDistance(geoms[int(a)], geoms[int(b)])
-            for a, b in zip(self._co_a, self._co_b)
+            for a, b in zip(pairs[self._co, 0], pairs[self._co, 1])
         ]
+        #: Functor of each pair (None for capsule-capsule pairs).
+        self._fn_of: list[Any] = [None] * self.count
+        for j, fn in zip(self._co.tolist(), self._fn):
+            self._fn_of[j] = fn
 
-    def distances(self, batch: _Batch, query: _CoalQuery) -> Array:
-        """``(N, P)`` signed distance between the two shapes of each pair."""
-        out = np.full((batch.samples, self.count), math.inf)
-        if self._cc.size:
-            out[:, self._cc] = self._capsule_pairs(batch)
-        if self._co.size:
-            out[:, self._co] = self._coal_pairs(batch, query)
-        return out
-
-    def _capsule_pairs(self, batch: _Batch) -> Array:
-        """Capsule-capsule: segment distance minus both radii, every pair, every sample."""
-        ia, ib = self._cc_a, self._cc_b
-        w0, d = batch.axes.w0, batch.axes.d
-        return (
-            segment_distance_parts(
-                w0[:, ia] - w0[:, ib], d[:, ia], d[:, ib], self._cc_aa, self._cc_ee
-            )
-            - self._rad_sum
-        )
-
-    def _coal_pairs(self, batch: _Batch, query: _CoalQuery) -> Array:
-        """Pairs with a box: bounding spheres (eq. 13), probe spheres, then coal."""
-        ia, ib = self._co_a, self._co_b
-        center = batch.center
-        lb = (
-            np.linalg.norm(center[:, ia] - center[:, ib], axis=-1) - self._bs_r[ia] - self._bs_r[ib]
-        )
-
-        def probe_bound(n: Array, j: Array) -> Array:
-            return batch.axes.pair_bound(n, ia[j], ib[j])
-
-        n, j = _screen(lb, batch.threshold, probe_bound)
+    def distances(self, batch: _Batch, out: Array, query: _CoalQuery) -> Array:
+        """``(N, P)`` signed distance between the two shapes of each pair; ``out`` holds the
+        kernel's values (the pairs with a box below the threshold are finished here by coal)."""
+        if self._co.size == 0:
+            return out
+        n, j = np.nonzero((out < batch.threshold) & ~self.cc)
         if n.size:
-            a, b = ia[j], ib[j]
+            a, b = self.a[j], self.b[j]
             rel = inverse(batch.coal_poses(n, b)) @ batch.coal_poses(n, a)
-            fns, distance = self._fn, query.distance
+            fns, distance = self._fn_of, query.distance
             for i, (ni, ji) in enumerate(zip(n.tolist(), j.tolist())):
-                lb[ni, ji] = distance(fns[ji], rel[i])
-        return lb
+                out[ni, ji] = distance(fns[ji], rel[i])
+        return out
 
 
 # --------------------------------------------------------------------------------------------
@@ -1050,13 +973,15 @@ def _checked_pairs(self_pairs: Array | Sequence[Sequence[int]], M: int) -> Array
 
 
 def _checked_frames(frames: Array) -> Array:
-    """``(N, F, 4, 4)`` float frames; one sample ``(F, 4, 4)`` gets its batch axis."""
+    """``(N, F, 4, 4)`` float frames, C-contiguous and writeable; one sample ``(F, 4, 4)`` gets
+    its batch axis."""
     F = np.asarray(frames, dtype=float)
     if F.ndim == 3:
         F = F[None]
     if F.ndim != 4 or F.shape[-2:] != (4, 4):
         raise ValueError(f"frames must be (N, F, 4, 4), got {F.shape}")
-    return F
+    # One layout for the kernel (a read-only or strided array would be another specialisation).
+    return F if F.flags.c_contiguous and F.flags.writeable else np.array(F, order="C")
 
 
 def _checked_part_poses(part_poses: Array | None, N: int, name: str) -> Array:
@@ -1179,27 +1104,80 @@ class CollisionScene:
         N, M = F.shape[0], self._shapes.count
         thr = min(math.inf if exact_below is None else float(exact_below), self.cutoff)
         batch = self._shapes.place(F, thr)
-        env, env_idx = self._env.distances(batch, self._query)
-        part = np.full((N, M), math.inf)
+        # The boxes placed per sample: the part's box (any part kind: the prefilter's box),
+        # then the carried boxes.
+        P = C = None
+        placed: list[Array] = []
+        halves: list[Array] = []
+        exact: list[Array] = []
         if self._part is not None and M:
             P = _checked_part_poses(part_poses, N, self._part.part.name)
-            part = self._part.distances(batch, P, self._query)
-        selfd = self._self.distances(batch, self._query)
-        carried = self._carried_distances(batch, carrier_poses)
+            placed.append(self._part.box_poses(P))
+            halves.append(self._part.half)
+            exact.append(self._part.exact)
+        if self._carried.count:
+            C = _checked_carrier_poses(carrier_poses, N, self._carried.needed)
+            placed += self._carried.box_poses(C)
+            halves += self._carried.halves
+            exact += self._carried.exact
+        B = len(placed)
+        if B == 0:
+            box_pose, box_half, box_exact = _NO_BOXES
+        elif B == 1:
+            box_pose, box_half = placed[0][:, None], halves[0][None]
+            box_exact = np.ascontiguousarray(exact[0][:, None])
+        else:
+            box_pose, box_half = np.stack(placed, axis=1), np.stack(halves)
+            box_exact = np.ascontiguousarray(np.stack(exact, axis=1))
+        env_out = np.empty((N, M, self._env.count))
+        box_out = np.empty((B, N, M))
+        self_out = np.empty((N, self._self.count))
+        shapes = self._shapes
+        scene_bounds(
+            batch.frames,
+            shapes.frame,
+            shapes.axis,
+            shapes.ks,
+            shapes.probe_r,
+            shapes.bs_r,
+            shapes.radius,
+            shapes.seg_len2,
+            self._env.pose,
+            self._env.half,
+            self._env.exact,
+            box_pose,
+            box_half,
+            box_exact,
+            self._self.a,
+            self._self.b,
+            self._self.cc,
+            thr,
+            env_out,
+            box_out,
+            self_out,
+        )
+        env, env_idx = self._env.distances(batch, env_out, self._query)
+        part = np.full((N, M), math.inf)
+        if P is not None and self._part is not None:
+            part = self._part.distances(batch, box_out[0], P, placed[0], self._query)
+        selfd = self._self.distances(batch, self_out, self._query)
+        if C is not None:
+            first = 0 if P is None else 1
+            carried = self._carried.distances(
+                batch, box_out[first:], C, placed[first:], self._query
+            )
+        else:
+            carried = self._no_carried(N, M)
         return self._table(part, env, env_idx, selfd, carried, thr)
 
-    def _carried_distances(self, batch: _Batch, carrier_poses: Array | None) -> tuple[Array, Array]:
-        """``(N, M)`` shape vs nearest carried box and which box (without boxes: ``cutoff``,
-        as :meth:`_table` would cap inf, and -1)."""
-        if not self._carried.count:
-            N, M = batch.samples, self._shapes.count
-            # empty + fill: half the fixed cost of np.full, on every call of every scene.
-            car, idx = np.empty((N, M)), np.empty((N, M), dtype=np.int64)
-            car.fill(self.cutoff)
-            idx.fill(-1)
-            return car, idx
-        C = _checked_carrier_poses(carrier_poses, batch.samples, self._carried.needed)
-        return self._carried.distances(batch, C, self._query)
+    def _no_carried(self, N: int, M: int) -> tuple[Array, Array]:
+        """The carried columns of a scene without carried boxes: ``cutoff`` (as :meth:`_table`
+        would cap inf) and -1."""
+        # empty + fill: half the fixed cost of np.full, on every call of every scene.
+        car, idx = np.empty((N, M)), np.empty((N, M), dtype=np.int64)
+        car.fill(self.cutoff)
+        idx.fill(-1)
+        return car, idx
 
     def _table(
         self,

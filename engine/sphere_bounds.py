@@ -1,0 +1,318 @@
+"""The collision prefilter and the primitive distances, compiled (sec. 4, eq. 13-14, 18-19).
+
+:func:`scene_bounds` is the one compiled entry point of :mod:`engine.collision`: for one batch of
+samples it places the moving shapes, bounds every (sample, shape, box) and (sample, self pair)
+distance from below with bounding and probe spheres, and computes the pairs that need no coal
+query exactly: capsule-capsule (and sphere-sphere), capsule-box (and sphere-box). Every other
+helper here is inlined into it (one cached function to load in a fresh process).
+
+Geometry, per sample ``n`` and moving shape ``m`` (frame ``F_n,f(m) = [R | t]``):
+
+* Axis ``w0 = R a0 + t``, ``d = R (a1 - a0)`` (``a0, a1`` the shape's axis in its frame); the
+  bounding-sphere centre ``c = w0 + d / 2`` (radius ``r_bs``), the probe centres
+  ``p_k = w0 + k_k d`` (radius ``r_p``), as :class:`engine.collision._ShapeSet` defines them.
+* Point-box signed distance (eq. 14 without the radius) of ``x`` to a box ``[R_b | t_b]`` of half
+  extents ``h``: with ``u = R_b^T (x - t_b)`` and ``q = |u| - h``,
+  ``sd(x) = |max(q, 0)| + min(max_i q_i, 0)``. It is 1-Lipschitz, so
+  ``sd(c) - r_bs`` and ``min_k sd(p_k) - r_p`` are lower bounds of the shape-box distance.
+* Sphere pairs (eq. 13): ``|c_a - c_b| - r_a - r_b``, and the probes' ``min_kl |p_ak - p_bl| -
+  r_pa - r_pb``.
+* Capsule-capsule: the segment distance (:func:`engine.segments.segment_distance`, Ericson 5.1.9)
+  minus both radii.
+* Capsule-box (segment ``x(s) = p + s d``, ``s in [0, 1]``, in box coordinates, radius ``r``):
+  outside, ``g(s)^2 = sum_i max(|x_i(s)| - h_i, 0)^2`` is convex and, between the breakpoints
+  ``|x_i(s)| = h_i``, one quadratic ``A s^2 + 2 B s + C``; its minimum over each piece is in
+  closed form and ``dist = sqrt(min_s g^2) - r``. Where the segment meets the box, the
+  penetration depth of the segment is the separating-axis overlap minimised over the facet
+  normals of the Minkowski difference (the box axes ``e_i`` and ``d x e_i``):
+  ``depth = min_n (sum_i h_i |n . e_i| + |n . d| / 2 - |n . (p + d / 2)|)``, and the signed
+  distance is ``-(depth + r)``. This is what coal returns (GJK on the segment core, then the
+  radius; EPA on the core where it penetrates), to rounding.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from engine.compiled import kernel
+from engine.transforms import Array
+
+
+@kernel(inline="always")
+def _point_box(x0: float, x1: float, x2: float, R: Array, t: Array, h: Array) -> float:
+    """``sd(x)`` of the module docstring: signed distance of ``x`` to box ``R, t, h``."""
+    y0, y1, y2 = x0 - t[0], x1 - t[1], x2 - t[2]
+    q0 = abs(y0 * R[0, 0] + y1 * R[1, 0] + y2 * R[2, 0]) - h[0]
+    q1 = abs(y0 * R[0, 1] + y1 * R[1, 1] + y2 * R[2, 1]) - h[1]
+    q2 = abs(y0 * R[0, 2] + y1 * R[1, 2] + y2 * R[2, 2]) - h[2]
+    a0, a1, a2 = max(q0, 0.0), max(q1, 0.0), max(q2, 0.0)
+    return math.sqrt(a0 * a0 + a1 * a1 + a2 * a2) + min(max(q0, max(q1, q2)), 0.0)
+
+
+@kernel(inline="always")
+def segment_box(p: Array, d: Array, h: Array) -> float:
+    """Signed distance of the segment ``p + s d`` (``s in [0, 1]``, box coordinates) to the
+    centred box of half extents ``h``: ``sqrt(min_s g^2)`` outside, minus the separating-axis
+    depth where they meet (module docstring)."""
+    # Breakpoints of g^2 in (0, 1): where a coordinate crosses a face plane.
+    s = np.empty(8)
+    s[0] = 0.0
+    ns = 1
+    for i in range(3):
+        if d[i] != 0.0:
+            for side in (-1.0, 1.0):
+                b = (side * h[i] - p[i]) / d[i]
+                if 0.0 < b < 1.0:
+                    s[ns] = b
+                    ns += 1
+    s[ns] = 1.0
+    ns += 1
+    for i in range(1, ns):  # insertion sort of at most 8 values
+        v = s[i]
+        j = i - 1
+        while j >= 0 and s[j] > v:
+            s[j + 1] = s[j]
+            j -= 1
+        s[j + 1] = v
+    best = math.inf
+    for k in range(ns - 1):
+        lo, hi = s[k], s[k + 1]
+        mid = 0.5 * (lo + hi)
+        A = 0.0
+        B = 0.0
+        C = 0.0
+        for i in range(3):
+            x = p[i] + mid * d[i]
+            if abs(x) > h[i]:
+                sg = 1.0 if x > 0.0 else -1.0
+                a = sg * d[i]
+                c = sg * p[i] - h[i]
+                A += a * a
+                B += a * c
+                C += c * c
+        u = lo
+        if A > 0.0:
+            u = min(max(-B / A, lo), hi)
+        g2 = (A * u + 2.0 * B) * u + C
+        if g2 < best:
+            best = g2
+    if best > 0.0:
+        return math.sqrt(best)
+    # The segment meets the box: minimum overlap over the facet normals (separating axes).
+    c0, c1, c2 = p[0] + 0.5 * d[0], p[1] + 0.5 * d[1], p[2] + 0.5 * d[2]
+    depth = min(
+        h[0] + 0.5 * abs(d[0]) - abs(c0),
+        h[1] + 0.5 * abs(d[1]) - abs(c1),
+        h[2] + 0.5 * abs(d[2]) - abs(c2),
+    )
+    dd = d[0] * d[0] + d[1] * d[1] + d[2] * d[2]
+    for i in range(3):
+        # n = d x e_i (unnormalised), then the overlap divided by |n|.
+        if i == 0:
+            n0, n1, n2 = 0.0, d[2], -d[1]
+        elif i == 1:
+            n0, n1, n2 = -d[2], 0.0, d[0]
+        else:
+            n0, n1, n2 = d[1], -d[0], 0.0
+        nn = n0 * n0 + n1 * n1 + n2 * n2
+        if nn <= 1e-24 * dd or nn == 0.0:
+            continue
+        over = h[0] * abs(n0) + h[1] * abs(n1) + h[2] * abs(n2) - abs(n0 * c0 + n1 * c1 + n2 * c2)
+        depth = min(depth, over / math.sqrt(nn))
+    return -max(depth, 0.0)
+
+
+@kernel(inline="always")
+def _segments(
+    r0: float,
+    r1: float,
+    r2: float,
+    da: Array,
+    db: Array,
+    a: float,
+    e: float,
+) -> float:
+    """:func:`engine.segments.segment_distance_parts` for one pair: ``r = a0 - b0``, the
+    directions, their squared lengths ``a, e``; the same clamps in the same order."""
+    b = da[0] * db[0] + da[1] * db[1] + da[2] * db[2]
+    c = da[0] * r0 + da[1] * r1 + da[2] * r2
+    f = db[0] * r0 + db[1] * r1 + db[2] * r2
+    eps = 1e-18
+    a_safe = a if a > eps else 1.0
+    e_safe = e if e > eps else 1.0
+    denom = a * e - b * b
+    s = (b * f - c * e) / denom if denom > 1e-12 * a * e else 0.0
+    s = min(max(s, 0.0), 1.0)
+    t = (b * s + f) / e_safe
+    tc = min(max(t, 0.0), 1.0)
+    if t != tc:
+        s = min(max((b * tc - c) / a_safe, 0.0), 1.0)
+    x0 = r0 + s * da[0] - tc * db[0]
+    x1 = r1 + s * da[1] - tc * db[1]
+    x2 = r2 + s * da[2] - tc * db[2]
+    return math.sqrt(x0 * x0 + x1 * x1 + x2 * x2)
+
+
+@kernel(inline="always")
+def _shape_box(
+    w0: Array,
+    d: Array,
+    ks: Array,
+    probe_r: float,
+    bs_r: float,
+    radius: float,
+    exact: bool,
+    R: Array,
+    t: Array,
+    h: Array,
+    thr: float,
+    p: Array,
+    u: Array,
+) -> float:
+    """One (sample, shape, box) value: the bounding sphere's bound (eq. 14); below ``thr`` the
+    probes'; below ``thr`` again and ``exact`` (a capsule), the capsule-box signed distance.
+    ``p, u``: scratch ``(3,)``."""
+    lb = _point_box(w0[0] + 0.5 * d[0], w0[1] + 0.5 * d[1], w0[2] + 0.5 * d[2], R, t, h) - bs_r
+    if lb >= thr:
+        return lb
+    lb = math.inf
+    for k in range(ks.size):
+        x0, x1, x2 = w0[0] + ks[k] * d[0], w0[1] + ks[k] * d[1], w0[2] + ks[k] * d[2]
+        lb = min(lb, _point_box(x0, x1, x2, R, t, h))
+    lb -= probe_r
+    if lb >= thr or not exact:
+        return lb
+    # The segment in box coordinates: p = R^T (w0 - t), u = R^T d.
+    y0, y1, y2 = w0[0] - t[0], w0[1] - t[1], w0[2] - t[2]
+    for j in range(3):
+        p[j] = y0 * R[0, j] + y1 * R[1, j] + y2 * R[2, j]
+        u[j] = d[0] * R[0, j] + d[1] * R[1, j] + d[2] * R[2, j]
+    return segment_box(p, u, h) - radius
+
+
+@kernel
+def scene_bounds(
+    F: Array,
+    frame: Array,
+    axis: Array,
+    ks: Array,
+    probe_r: Array,
+    bs_r: Array,
+    radius: Array,
+    seg_len2: Array,
+    env_pose: Array,
+    env_half: Array,
+    env_exact: Array,
+    box_pose: Array,
+    box_half: Array,
+    box_exact: Array,
+    pair_a: Array,
+    pair_b: Array,
+    pair_cc: Array,
+    thr: float,
+    env_out: Array,
+    box_out: Array,
+    self_out: Array,
+) -> None:  # pragma: no cover - compiled
+    """Every bound and primitive distance of one :meth:`CollisionScene.distances` batch.
+
+    Args:
+        F: ``(N, F, 4, 4)`` robot frames.
+        frame, axis, ks, probe_r, bs_r, radius: the shapes (:class:`engine.collision._ShapeSet`).
+        seg_len2: ``(M,)`` squared axis lengths ``|a1 - a0|^2``.
+        env_pose, env_half: ``(E, 4, 4)``, ``(E, 3)`` fixed boxes (base frame).
+        env_exact: ``(M, E)`` pairs to finish exactly here (capsule vs box).
+        box_pose, box_half: ``(N, B, 4, 4)``, ``(B, 3)`` boxes placed per sample (the part's
+            box, carried boxes).
+        box_exact: ``(M, B)`` pairs to finish exactly here.
+        pair_a, pair_b: ``(P,)`` self pairs; ``pair_cc`` ``(P,)`` True for capsule-capsule.
+        thr: bounds at or above it are final.
+        env_out: ``(N, M, E)`` result: bound, or exact distance where ``env_exact``.
+        box_out: ``(B, N, M)`` result, likewise.
+        self_out: ``(N, P)``: capsule-capsule distances; the probe-sphere bound of the others
+            (the bounding spheres' where that is at or above ``thr``).
+    """
+    N = F.shape[0]
+    M = frame.size
+    K = ks.size
+    w0 = np.empty((M, 3))
+    d = np.empty((M, 3))
+    p = np.empty(3)
+    u = np.empty(3)
+    for n in range(N):
+        for m in range(M):
+            T = F[n, frame[m]]
+            for i in range(3):
+                x = T[i, 3]
+                y = T[i, 3]
+                for j in range(3):
+                    x += T[i, j] * axis[m, 0, j]
+                    y += T[i, j] * axis[m, 1, j]
+                w0[m, i] = x
+                d[m, i] = y - x
+        for m in range(M):
+            for e in range(env_pose.shape[0]):
+                env_out[n, m, e] = _shape_box(
+                    w0[m],
+                    d[m],
+                    ks,
+                    probe_r[m],
+                    bs_r[m],
+                    radius[m],
+                    env_exact[m, e],
+                    env_pose[e, :3, :3],
+                    env_pose[e, :3, 3],
+                    env_half[e],
+                    thr,
+                    p,
+                    u,
+                )
+            for b in range(box_half.shape[0]):
+                box_out[b, n, m] = _shape_box(
+                    w0[m],
+                    d[m],
+                    ks,
+                    probe_r[m],
+                    bs_r[m],
+                    radius[m],
+                    box_exact[m, b],
+                    box_pose[n, b, :3, :3],
+                    box_pose[n, b, :3, 3],
+                    box_half[b],
+                    thr,
+                    p,
+                    u,
+                )
+        for q in range(pair_a.size):
+            a, b = pair_a[q], pair_b[q]
+            if pair_cc[q]:
+                self_out[n, q] = (
+                    _segments(
+                        w0[a, 0] - w0[b, 0],
+                        w0[a, 1] - w0[b, 1],
+                        w0[a, 2] - w0[b, 2],
+                        d[a],
+                        d[b],
+                        seg_len2[a],
+                        seg_len2[b],
+                    )
+                    - radius[a]
+                    - radius[b]
+                )
+                continue
+            g0 = w0[a, 0] + 0.5 * d[a, 0] - w0[b, 0] - 0.5 * d[b, 0]
+            g1 = w0[a, 1] + 0.5 * d[a, 1] - w0[b, 1] - 0.5 * d[b, 1]
+            g2 = w0[a, 2] + 0.5 * d[a, 2] - w0[b, 2] - 0.5 * d[b, 2]
+            lb = math.sqrt(g0 * g0 + g1 * g1 + g2 * g2) - bs_r[a] - bs_r[b]
+            if lb < thr:
+                lb = math.inf
+                for k in range(K):
+                    for j in range(K):
+                        g0 = w0[a, 0] + ks[k] * d[a, 0] - w0[b, 0] - ks[j] * d[b, 0]
+                        g1 = w0[a, 1] + ks[k] * d[a, 1] - w0[b, 1] - ks[j] * d[b, 1]
+                        g2 = w0[a, 2] + ks[k] * d[a, 2] - w0[b, 2] - ks[j] * d[b, 2]
+                        lb = min(lb, math.sqrt(g0 * g0 + g1 * g1 + g2 * g2))
+                lb -= probe_r[a] + probe_r[b]
+            self_out[n, q] = lb
