@@ -62,7 +62,6 @@ from typing import Any, Literal, NamedTuple, Protocol
 
 import coal
 import numpy as np
-from scipy.spatial import ConvexHull, QhullError
 
 from engine.robots.model import Capsule
 from engine.segments import segment_distance as segment_distance
@@ -353,6 +352,10 @@ class PartGeometry:
         radius = float(np.max(np.linalg.norm(V - center, axis=1)))
 
         tri = V[Fc]
+        # Imported here: scipy.spatial costs a process 0.3-0.5 s (scipy.sparse, scipy.linalg,
+        # scipy.special), which a job with a box part never needs.
+        from scipy.spatial import ConvexHull, QhullError
+
         try:
             ch = ConvexHull(V)
             hull = _hull_to_coal(V, ch.simplices.astype(np.int64))

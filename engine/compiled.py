@@ -10,6 +10,12 @@ numba's user cache directory, or ``NUMBA_CACHE_DIR``. Where none is writable (a 
 install without a home directory) numba refuses ``cache=True`` at import; the kernels are then
 compiled in every process instead (about 2 s at its first solve, 4 s more for a robot from
 URDF) rather than failing.
+
+Numba's compiler checks for scipy's BLAS when it starts, by importing
+``scipy.linalg.cython_blas``, which runs all of ``scipy.linalg``'s ``__init__``; importing this
+module first enters that compiled module (and ``cython_lapack``) on its own
+(:func:`engine.extension_modules.preload_numba_blas`), so the first kernel call of a process
+costs what numba itself needs.
 """
 
 from __future__ import annotations
@@ -18,6 +24,10 @@ from collections.abc import Callable
 from typing import Any, TypeVar
 
 from numba import njit
+
+from engine.extension_modules import preload_numba_blas
+
+preload_numba_blas()
 
 F = TypeVar("F", bound=Callable[..., Any])
 

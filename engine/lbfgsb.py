@@ -17,7 +17,8 @@ scipy ships the routine as the compiled module ``scipy.optimize._lbfgsb`` (its r
 communication entry ``setulb``, C since scipy 1.15). Importing it through ``scipy.optimize``
 costs a cold process about 0.5 s (the package's ``__init__`` loads scipy.sparse, scipy.linalg
 and every other optimiser) for a solve that itself takes a fraction of a second.
-:func:`minimize_lbfgsb` loads the compiled module alone (6 ms) and drives ``setulb`` exactly
+:func:`minimize_lbfgsb` loads the compiled module alone (6 ms,
+:mod:`engine.extension_modules`) and drives ``setulb`` exactly
 as ``scipy.optimize.minimize(method="L-BFGS-B", jac=True)`` does: the same workspace, the same
 calls in the same order, so the iterates are the same bit for bit (``tests/engine/
 test_lbfgsb.py`` checks it against scipy). Where the module is missing or its entry point does
@@ -27,18 +28,15 @@ not have the signature written against (another scipy), it falls back to
 
 from __future__ import annotations
 
-import importlib.machinery
-import importlib.util
 import math
-import sys
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from functools import cache
-from pathlib import Path
 from types import ModuleType
 
 import numpy as np
 
+from engine.extension_modules import load_extension
 from engine.transforms import Array
 
 #: ``setulb``'s signature as scipy 1.15 - 1.17 document it (its docstring's first line).
@@ -78,31 +76,11 @@ class LbfgsbResult:
 
 @cache
 def compiled_routine() -> ModuleType | None:
-    """scipy's ``_lbfgsb`` extension module, loaded on its own; None where it cannot be (no
-    such file, or an entry point of another signature)."""
-    already = sys.modules.get("scipy.optimize._lbfgsb")
-    if already is not None:
-        return already if _usable(already) else None
-    spec = importlib.util.find_spec("scipy")  # finds the package without importing it
-    if spec is None or not spec.submodule_search_locations:
-        return None
-    name = "scipy.optimize._lbfgsb"
-    for folder in spec.submodule_search_locations:
-        for suffix in importlib.machinery.EXTENSION_SUFFIXES:
-            path = Path(folder) / "optimize" / f"_lbfgsb{suffix}"
-            if not path.is_file():
-                continue
-            loader = importlib.machinery.ExtensionFileLoader(name, str(path))
-            module_spec = importlib.util.spec_from_file_location(name, path, loader=loader)
-            if module_spec is None:
-                continue
-            try:
-                module = importlib.util.module_from_spec(module_spec)
-                loader.exec_module(module)
-            except ImportError:
-                return None
-            return module if _usable(module) else None
-    return None
+    """scipy's ``_lbfgsb`` extension module, loaded on its own
+    (:func:`engine.extension_modules.load_extension`); None where it cannot be (no such file,
+    or an entry point of another signature)."""
+    module = load_extension("scipy.optimize._lbfgsb")
+    return module if module is not None and _usable(module) else None
 
 
 def _usable(module: ModuleType) -> bool:

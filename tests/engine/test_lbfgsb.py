@@ -2,10 +2,7 @@
 
 from __future__ import annotations
 
-import subprocess
-import sys
 from collections.abc import Callable
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -13,9 +10,6 @@ from scipy.optimize import minimize, rosen, rosen_der
 
 from engine import lbfgsb
 from engine.lbfgsb import minimize_lbfgsb
-
-ROOT = Path(__file__).resolve().parents[2]
-
 
 Objective = Callable[[np.ndarray], tuple[float, np.ndarray]]
 Bounds = list[tuple[float | None, float | None]]
@@ -97,23 +91,3 @@ def test_bad_bounds_are_refused() -> None:
         minimize_lbfgsb(_rosen, np.zeros(2), [(0.0, 1.0), (2.0, 1.0)])
     with pytest.raises(ValueError, match="bounds has 1 entries for 2 variables"):
         minimize_lbfgsb(_rosen, np.zeros(2), [(0.0, 1.0)])
-
-
-def test_a_solve_does_not_import_scipy_optimize() -> None:
-    """The point of the module: a catalog solve leaves scipy.optimize unimported."""
-    code = (
-        "import sys, json; from engine import solve; from engine.boundary import build_problem;"
-        "from schemas.job import parse_job;"
-        "job = parse_job(json.load(open('examples/paper_box_seam.json')));"
-        "sol = solve(build_problem(job));"
-        "print(sol.feasible, 'scipy.optimize' in sys.modules)"
-    )
-    out = subprocess.run(
-        [sys.executable, "-c", code],
-        capture_output=True,
-        text=True,
-        check=True,
-        timeout=120,
-        cwd=ROOT,
-    )
-    assert out.stdout.split() == ["True", "False"]

@@ -1,0 +1,64 @@
+"""engine.extension_modules: scipy's compiled modules loaded without their packages' __init__."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+from engine.extension_modules import extension_path, load_extension
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def test_a_missing_extension_is_none() -> None:
+    assert extension_path("scipy.optimize._no_such_module") is None
+    assert extension_path("no_such_package._x") is None
+    assert load_extension("scipy.optimize._no_such_module") is None
+
+
+def test_a_solve_imports_none_of_scipys_heavy_packages() -> None:
+    """The point of the module (and of engine.extension_modules): a catalog solve of a box
+    part leaves scipy.optimize, scipy.linalg (numba's BLAS check is served by the preloaded
+    cython_blas) and scipy.spatial unimported."""
+    code = (
+        "import sys, json; from engine import solve; from engine.boundary import build_problem;"
+        "from schemas.job import parse_job;"
+        "job = parse_job(json.load(open('examples/paper_box_seam.json')));"
+        "sol = solve(build_problem(job));"
+        "heavy = ('scipy.optimize', 'scipy.linalg', 'scipy.spatial', 'scipy.sparse');"
+        "print(sol.feasible, *[m in sys.modules for m in heavy])"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code],
+        capture_output=True,
+        text=True,
+        check=True,
+        timeout=120,
+        cwd=ROOT,
+    )
+    assert out.stdout.split() == ["True", "False", "False", "False", "False"]
+
+
+def test_numba_linear_algebra_runs_on_the_preloaded_lapack() -> None:
+    """np.linalg inside a kernel calls LAPACK through the cython_lapack entered alone, and a
+    later import of scipy.linalg itself still works beside it."""
+    code = (
+        "import sys, numpy as np; import engine.compiled;"
+        "from numba import njit;"
+        "f = njit(lambda a, b: (np.linalg.solve(a, b), np.linalg.det(a)));"
+        "x, d = f(np.array([[2.0, 1.0], [1.0, 3.0]]), np.array([1.0, 2.0]));"
+        "before = 'scipy.linalg' in sys.modules;"
+        "import scipy.linalg;"
+        "y = scipy.linalg.solve(np.array([[2.0, 1.0], [1.0, 3.0]]), np.array([1.0, 2.0]));"
+        "print(before, np.allclose(x, [0.2, 0.6]), abs(d - 5.0) < 1e-12, np.allclose(x, y))"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code],
+        capture_output=True,
+        text=True,
+        check=True,
+        timeout=120,
+        cwd=ROOT,
+    )
+    assert out.stdout.split() == ["False", "True", "True", "True"]
