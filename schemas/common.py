@@ -57,9 +57,14 @@ ANGLE_CONVENTION = (
 
 
 class StrictModel(BaseModel):
-    """Base of every wire model: unknown fields are errors and floats must be finite."""
+    """Base of every wire model: unknown fields are errors and floats must be finite.
 
-    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
+    ``defer_build``: a model's validator and serializer are built when it is first used, not
+    when its module is imported: a process that parses a job and writes a result builds what
+    those need, not the other wire models (measured: importing the schemas and parsing a job
+    cost a fresh process 0.1 s less CPU)."""
+
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, defer_build=True)
 
 
 def error_at(
