@@ -159,6 +159,10 @@ class TimedObjective:
             still carries a penalty can have a lower F at a finite beta (the exterior penalty
             bounds the constrained optimum from below) and does not count.
         checkpoints: times (s after start) at which to record the best F so far.
+
+    Besides the best F (``best_*``), it keeps the best constraint-satisfying point evaluated
+    (``feasible_*``: the lowest f_m among the rows with ``Evaluation.feasible``), the answer a
+    baseline hands back, and counts the rows (``evaluations``) and batches (``calls``).
     """
 
     problem: Problem
@@ -175,8 +179,13 @@ class TimedObjective:
     best_penalty: float = float("nan")
     best_branch: int = -1
     best_positioner_branch: int = -1
+    feasible_f_m: float = float("inf")
+    feasible_z: np.ndarray | None = None
+    feasible_branch: int = -1
+    feasible_positioner_branch: int = -1
     time_to: dict[float, float] = field(default_factory=dict)
     evaluations: int = 0
+    calls: int = 0
     at_checkpoint: dict[float, float] = field(default_factory=dict)
     _problems: dict[int, Problem] = field(default_factory=dict, repr=False)
 
@@ -192,11 +201,14 @@ class TimedObjective:
         """Seconds since :meth:`start`."""
         return time.perf_counter() - self.t0
 
-    def __call__(self, Z: np.ndarray) -> np.ndarray:
+    def __call__(self, Z: np.ndarray, stencil: int = 1) -> np.ndarray:
         """F for rows ``Z (B, n_free + 1)`` (free variables, branch position): ``(B,)``.
 
         The rows are evaluated in one batch, each on its own branch (as the engine's
         screening does); with positioner branches, one batch per positioner branch.
+        ``stencil``: ``Z`` is made of forward-difference stencils of this many consecutive
+        rows, each on one branch (``evaluate``'s ``stencil``: the same terms, less collision
+        work in the rows near their base row).
         """
         now = self.elapsed()
         self._checkpoint(now)
@@ -207,7 +219,7 @@ class TimedObjective:
         X = self.problem.variables.expand(Z[:, :-1])
         robot = np.asarray(self.branches)[which]
         if not self.positioner:
-            ev = evaluate(self.problem, X, robot)
+            ev = evaluate(self.problem, X, robot, stencil=stencil)
             F, f_m, pen, ok = ev.total(self.beta), ev.f_m, ev.penalty, ev.feasible
         else:
             pos = np.asarray(self.positioner)[which]
@@ -215,28 +227,38 @@ class TimedObjective:
             ok = np.zeros(len(Z), dtype=bool)
             for k in np.unique(pos):
                 rows = pos == k
-                ev = evaluate(self._at(int(k)), X[rows], robot[rows])
+                ev = evaluate(self._at(int(k)), X[rows], robot[rows], stencil=stencil)
                 F[rows], f_m[rows], pen[rows] = ev.total(self.beta), ev.f_m, ev.penalty
                 ok[rows] = ev.feasible
         self.evaluations += len(Z)
+        self.calls += 1
         i = int(np.argmin(F))
         if F[i] < self.best_F:
             self.best_F = float(F[i])
             self.best_z = Z[i, :-1].copy()
             self.best_branch = self.branches[int(which[i])]
-            self.best_positioner_branch = (
-                self.positioner[int(which[i])]
-                if self.positioner
-                else (0 if self.problem.coordination is None else self.problem.coordination.branch)
-            )
+            self.best_positioner_branch = self._positioner_of(int(which[i]))
             self.best_f_m = float(f_m[i])
             self.best_penalty = float(pen[i])
+        if np.any(ok):
+            j = int(np.flatnonzero(ok)[np.argmin(f_m[ok])])
+            if f_m[j] < self.feasible_f_m:
+                self.feasible_f_m = float(f_m[j])
+                self.feasible_z = Z[j, :-1].copy()
+                self.feasible_branch = self.branches[int(which[j])]
+                self.feasible_positioner_branch = self._positioner_of(int(which[j]))
         if self.targets and np.any(ok):
             best_ok = float(np.min(f_m[ok]))
             for target in self.targets:
                 if target not in self.time_to and best_ok <= target:
                     self.time_to[target] = self.elapsed()
         return F
+
+    def _positioner_of(self, position: int) -> int:
+        """The positioner branch of entry ``position`` of ``branches``."""
+        if self.positioner:
+            return self.positioner[position]
+        return 0 if self.problem.coordination is None else self.problem.coordination.branch
 
     def _at(self, k: int) -> Problem:
         """The problem holding positioner branch ``k`` (built once)."""

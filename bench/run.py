@@ -19,15 +19,25 @@ c. random search: uniform samples in the same box and over the branches, batches
    F after the engine's time and after the DE budget;
 d. cost of one objective evaluation per path sample: ``evaluate`` on 64 placements near the
    engine's optimum, divided by 64 x samples, with the job's collision scene and without;
-e. the gap of the engine's f_m to the best-known f_m of ``bench/best_known.json``.
+e. the gap of the engine's f_m to the best-known f_m of ``bench/best_known.json``;
+f. the off-the-shelf baselines of :mod:`bench.baselines` chosen with ``--baselines`` (CMA-ES
+   per branch in lockstep, CMA-ES with an integer branch variable, multi-start L-BFGS-B,
+   dual annealing per branch, DE to its own stopping rule), each on the same objective for
+   seeds 0 .. ``--baseline-seeds`` - 1, run to its own stopping rule (capped at
+   ``--complete-factor`` times the engine's time, at most ``--complete-cap`` seconds, and at
+   least the DE budget): its wall time, the f_m of its best constraint-satisfying point and
+   that f_m's gap to the best-known, and (read off the same run) the time it first matched
+   the engine's f_m to 0.1 %, as for DE.
 
 Prints one row per job and writes ``bench/RESULTS.md``: the jobs without a positioner to its
 section ``engine``, the positioner jobs (sec. 8.1) to its section ``positioner``; a section is
 rewritten only by a run that has all of its jobs (the other is kept; the rows of the run's
 jobs of a kept section then stand in the written one as references). The machine is shared:
 all figures are medians or single runs on a noisy 2-core box; compare runs made together.
+The baselines go to section ``baselines``, written by a run that has every job.
 
-Usage: ``python3 bench/run.py [--repeats 5] [--jobs name ...] [--quick] [--no-write]``
+Usage: ``python3 bench/run.py [--repeats 5] [--jobs name ...] [--quick] [--no-write]
+[--baselines cma cma-int lbfgsb da de] [--baseline-seeds 3]``
 """
 
 from __future__ import annotations
@@ -41,7 +51,7 @@ import statistics
 import subprocess
 import sys
 import time
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -52,6 +62,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import contextlib
 
+from bench.baselines import BASELINES, LBFGSB_STARTS, BaselineRun, measure, median_or_inf
 from bench.common import (
     ROOT,
     BudgetExhausted,
@@ -119,6 +130,9 @@ class JobFigures:
     rs_evaluations: int
     us_per_sample: float
     us_per_sample_nocoll: float
+    #: Runs of each baseline (by name), one per seed; their cap (s).
+    baselines: dict[str, list[BaselineRun]] = field(default_factory=dict)
+    baseline_cap_s: float = math.inf
 
     @property
     def worst_seed_gap_pct(self) -> float | None:
@@ -283,6 +297,10 @@ def bench_job(
     best: dict,
     seeds: int = 5,
     de_seeds: int = 3,
+    baselines: tuple[str, ...] = (),
+    baseline_seeds: int = 3,
+    complete_factor: float = 100.0,
+    complete_cap: float = 10.0,
 ) -> JobFigures:
     """All figures of one job."""
     job = load_job(name)
@@ -312,6 +330,15 @@ def bench_job(
     us_nc = evaluation_cost(solved.without(Clearance), o.X, o.branch)
     bk = best.get(name, {}).get("objective")
     seed_f_m, seed_times = seed_objectives(problem, seeds)
+    # The baselines' complete runs: the cap covers the DE budget too, as their time to the
+    # target (the oracle figure) is read off the same run.
+    cap = max(min(complete_factor * engine_s, complete_cap), budget)
+    runs_by_name: dict[str, list[BaselineRun]] = {}
+    for b in baselines:
+        runs_by_name[b] = [
+            measure(problem, b, o.beta, (tight,), cap, seed) for seed in range(baseline_seeds)
+        ]
+        print("  " + baseline_line(runs_by_name[b], engine_s, bk, tight, budget), flush=True)
     return JobFigures(
         name=name,
         robot=job.robot.id or "urdf",
@@ -352,7 +379,31 @@ def bench_job(
         rs_evaluations=rs.evaluations,
         us_per_sample=us,
         us_per_sample_nocoll=us_nc,
+        baselines=runs_by_name,
+        baseline_cap_s=cap,
     )
+
+
+def baseline_line(
+    runs: list[BaselineRun], engine_s: float, best_known: float | None, target: float, budget: float
+) -> str:
+    """One progress line of a baseline's runs."""
+    parts = []
+    for r in runs:
+        t = r.time_to.get(target)
+        parts.append(
+            f"{'>' if r.capped else ''}{r.seconds:.1f} s f_m {fmt(r.f_m, '.5g', 'none')}"
+            + (f" ({fmt(gap(r.f_m, best_known), '+.2f')} %)" if best_known else "")
+            + f" match {'-' if t is None or t > budget else f'{t:.2f} s'}"
+        )
+    return f"{runs[0].name}: " + "; ".join(parts)
+
+
+def gap(f_m: float, best_known: float | None) -> float | None:
+    """Gap % of ``f_m`` to the best-known (None without one, inf for no feasible point)."""
+    if best_known is None:
+        return None
+    return 100.0 * (f_m - best_known) / best_known
 
 
 def fmt(x: float | None, spec: str = ".4g", missing: str = "-") -> str:
@@ -635,6 +686,222 @@ timings):
 """
 
 
+#: How the baselines' rows name them.
+BASELINE_TITLES = {
+    "cma": "CMA-ES per branch",
+    "cma-int": "CMA-ES, integer branch",
+    "lbfgsb": f"L-BFGS-B x{LBFGSB_STARTS} per branch",
+    "da": "dual annealing per branch",
+    "de": "DE to its stopping rule",
+}
+
+
+@dataclass
+class BaselineSummary:
+    """Medians over the seeds of one baseline on one job (inf: capped / no match / none)."""
+
+    complete_s: float
+    f_m: float
+    gap_pct: float | None
+    within: int
+    seeds: int
+    t_match_s: float
+
+    @property
+    def ok(self) -> bool:
+        """The median run is within 0.1 % of the best-known f_m."""
+        return self.gap_pct is not None and self.gap_pct <= 100.0 * MATCH_TOLERANCE
+
+
+def summarise(runs: list[BaselineRun], f: JobFigures) -> BaselineSummary:
+    """The medians of a baseline's runs on job ``f``: complete time (a capped run counts as
+    infinitely long), final f_m and its gap, time to the engine's f_m within the DE budget."""
+    tight = f.engine_f_m * (1 + MATCH_TOLERANCE)
+    f_m = median_or_inf([r.f_m for r in runs])
+    gaps = [gap(r.f_m, f.best_known) for r in runs]
+    return BaselineSummary(
+        complete_s=median_or_inf([math.inf if r.capped else r.seconds for r in runs]),
+        f_m=f_m,
+        gap_pct=gap(f_m, f.best_known),
+        within=sum(g is not None and g <= 100.0 * MATCH_TOLERANCE for g in gaps),
+        seeds=len(runs),
+        t_match_s=median_or_inf(
+            [
+                t if (t := r.time_to.get(tight)) is not None and t <= f.de_budget_s else math.inf
+                for r in runs
+            ]
+        ),
+    )
+
+
+def ratio_cell(seconds: float, engine_s: float, bound_s: float) -> str:
+    """``seconds / engine_s`` to 3 figures, ``> bound / engine`` for an infinite time."""
+    if math.isinf(seconds):
+        return f"> {bound_s / engine_s:.3g}"
+    return f"{seconds / engine_s:.3g}"
+
+
+def de_ratio_cell(f: JobFigures) -> str:
+    """DE's time-to-match / engine s, as in section ``engine``."""
+    return f"> {f.de_budget_s / f.engine_s:.1f}" if f.ratio is None else f"{f.ratio:.1f}"
+
+
+def best_complete(f: JobFigures) -> str:
+    """The fastest complete baseline run within 0.1 % of the best-known, as 'ratio (name)'."""
+    done = [
+        (s.complete_s, name)
+        for name, runs in f.baselines.items()
+        if (s := summarise(runs, f)).ok and math.isfinite(s.complete_s)
+    ]
+    if not done:
+        return f"none (> {f.baseline_cap_s / f.engine_s:.3g})"
+    seconds, name = min(done)
+    return f"{seconds / f.engine_s:.3g} ({name})"
+
+
+def fastest_match(f: JobFigures) -> str:
+    """The baseline with the shortest median time-to-match, as 'ratio (name)'."""
+    done = [
+        (s.t_match_s, name)
+        for name, runs in f.baselines.items()
+        if math.isfinite((s := summarise(runs, f)).t_match_s)
+    ]
+    if not done:
+        return f"none (> {f.de_budget_s / f.engine_s:.3g})"
+    seconds, name = min(done)
+    return f"{seconds / f.engine_s:.3g} ({name})"
+
+
+def baseline_table(f: JobFigures) -> str:
+    """The table of one job in section ``baselines``: one row per baseline."""
+    head = (
+        "baseline",
+        "complete / engine",
+        "complete s per seed",
+        "gap %",
+        "within 0.1 %",
+        "f_m per seed",
+        "t-match / engine",
+        "t-match s per seed",
+        "evals per seed",
+        "stop (seed 0)",
+    )
+    tight = f.engine_f_m * (1 + MATCH_TOLERANCE)
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for name, runs in f.baselines.items():
+        s = summarise(runs, f)
+        cells = [
+            f"{name} ({BASELINE_TITLES[name]})",
+            ratio_cell(s.complete_s, f.engine_s, f.baseline_cap_s),
+            ", ".join(f"{'> ' if r.capped else ''}{r.seconds:.2f}" for r in runs),
+            "no feasible point"
+            if s.gap_pct is not None and math.isinf(s.gap_pct)
+            else fmt(s.gap_pct, "+.2f"),
+            f"{'yes' if s.ok else 'no'} ({s.within}/{s.seeds})",
+            ", ".join(fmt(r.f_m, ".5g", "none") for r in runs),
+            ratio_cell(s.t_match_s, f.engine_s, f.de_budget_s),
+            ", ".join(
+                f"{t:.2f}"
+                if (t := r.time_to.get(tight)) is not None and t <= f.de_budget_s
+                else "-"
+                for r in runs
+            ),
+            ", ".join(str(r.evaluations) for r in runs),
+            runs[0].stop.replace("|", "/"),
+        ]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def baselines_section(figs: list[JobFigures], args: argparse.Namespace, total_s: float) -> str:
+    """Section ``baselines`` of ``bench/RESULTS.md``: every job's off-the-shelf baselines."""
+    now, cmd = run_line(args, total_s)
+    names = list(figs[0].baselines)
+    head = (
+        "job",
+        "engine s",
+        "run cap s",
+        "DE budget s",
+        "best complete baseline / engine",
+        "DE t-match / engine",
+        "fastest baseline t-match / engine",
+    )
+    summary = "\n".join(
+        ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+        + [
+            f"| {f.name} | {f.engine_s:.3f} | {f.baseline_cap_s:.1f} | {f.de_budget_s:.1f} | "
+            f"{best_complete(f)} | {de_ratio_cell(f)} | {fastest_match(f)} |"
+            for f in figs
+        ]
+    )
+    per_job = "\n\n".join(
+        f"### {f.name}\n\nengine {f.engine_s:.3f} s, f_m {fmt(f.engine_f_m, '.5g')}; "
+        f"best-known f_m {fmt(f.best_known, '.5g')}; run cap {f.baseline_cap_s:.1f} s "
+        f"({f.baseline_cap_s / f.engine_s:.3g} x engine); DE budget {f.de_budget_s:.1f} s; "
+        f"DE t-match / engine {de_ratio_cell(f)}\n\n{baseline_table(f)}"
+        for f in figs
+    )
+    seeds = args.baseline_seeds
+    return f"""## Off-the-shelf baselines on the engine's objective (bench/baselines.py)
+
+- Date: {now}
+- Commit: {commit()}
+- Machine: {machine()} (shared with other work: timings are noisy; compare rows of one run)
+- Command: {cmd}
+- Baselines: {", ".join(names)}; seeds 0 to {seeds - 1}.
+- Run cap: min({args.complete_factor:g} x engine s, {args.complete_cap:g} s), at least the DE budget min({args.de_factor:g} x engine s, {args.de_cap:g} s).
+
+{summary}
+
+Every baseline minimises the same batched `F = f_m + beta P` (engine's final beta) as DE in
+the sections above, through `bench.common.TimedObjective`, over the same box and every
+(robot, positioner) branch pair, BLAS single-threaded:
+
+- **cma**: one pycma `CMAEvolutionStrategy` per branch (pair), in lockstep: each generation
+  asks every live instance, evaluates all their candidates in one batch and tells each its
+  share; variables normalised to [0, 1] with cma's `bounds`, sigma0 0.25, default popsize
+  (4 + 3 ln n), uniform random start; stops on cma's default criteria per instance.
+- **cma-int**: one CMA-ES over the normalised variables and the branch as an integer variable
+  (`integer_variables`, range [-0.5, branches - 0.5], initial step a quarter of it); default
+  criteria.
+- **lbfgsb**: `scipy.optimize.minimize(method='L-BFGS-B')` from {LBFGSB_STARTS} uniform random
+  starts per branch (round-robin over the branches), the gradient by forward differences
+  with the engine's step, the point and its n stencil rows evaluated as one batch (as the
+  engine's SUMT); scipy's default stopping rule for each start.
+- **da**: scipy `dual_annealing`, one run per branch (it has no integer variables), default
+  parameters and stopping rule (`maxiter` 1000); its local search L-BFGS-B (its default) with
+  the same batched gradient; the branches' runs in lockstep (one thread each, their calls
+  gathered into one batch per round).
+- **de**: scipy `differential_evolution` as in the sections above (same seeds) but with its
+  default stopping rule (`tol` 0.01, `maxiter` 1000) and its default L-BFGS-B polish.
+
+Columns:
+
+- **engine s**: the engine's median time (section above, same run). **run cap s**: each
+  baseline run stops there if its own stopping rule has not ended it first.
+- **complete / engine**: median over the seeds of the wall time of a run to its own stopping
+  rule, / engine s; `> r`: the median run hit the cap (r = cap / engine s). **complete s per
+  seed**: `>` marks a capped run.
+- **gap %**: (median over the seeds of the f_m of the run's best constraint-satisfying point
+  (`Evaluation.feasible` on the samples) - best-known f_m) / best-known f_m (for a capped run:
+  its best when the cap hit). **within 0.1 %**: that gap <= 0.1 % (and in how many seeds).
+- **t-match / engine**: the oracle time-to-match exactly as DE's in the section above: the
+  median over the seeds of the seconds until a constraint-satisfying point with f_m <= 1.001 x
+  the engine's f_m, within the DE budget (`> r`: not within it), / engine s. It is read off the
+  complete run: no baseline shares its budget out (the per-branch runs of cma and da are in
+  lockstep, the L-BFGS-B starts follow a fixed order), so a run's candidates do not depend on
+  its budget, and a run stopped at the target would have reached it at the same time.
+- **best complete baseline / engine**: the fastest median complete run whose gap is within
+  0.1 %, / engine s (`none (> r)`: no baseline's median run finished within the cap with such
+  an answer); **DE t-match / engine**: section above; **fastest baseline t-match / engine**:
+  the shortest median t-match of the baselines here.
+- **evals**: objective rows evaluated (stencil rows included); **stop**: how seed 0's run ended
+  (the optimiser's messages, counted over its instances; `cap`: the run cap).
+
+{per_job}
+"""
+
+
 def write_results(
     figs: list[JobFigures], args: argparse.Namespace, total_s: float, names: list[str]
 ) -> None:
@@ -661,6 +928,16 @@ def write_results(
         print("wrote section positioner of bench/RESULTS.md")
     elif placed:
         print("section positioner kept: this run has only some of its jobs")
+    baseline_figs = [f for f in figs if f.baselines]
+    if baseline_figs and all(n in names for n in every):
+        write_section(
+            "baselines",
+            baselines_section(baseline_figs, args, total_s),
+            after="positioner",
+        )
+        print("wrote section baselines of bench/RESULTS.md")
+    elif baseline_figs:
+        print("section baselines kept: this run has only some of the jobs")
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -690,10 +967,34 @@ def main(argv: list[str] | None = None) -> None:
         default=3,
         help="DE runs (seeds 0 ..) whose median time to the target is reported",
     )
+    ap.add_argument(
+        "--baselines",
+        nargs="*",
+        choices=list(BASELINES),
+        default=list(BASELINES),
+        help="off-the-shelf baselines to run to their stopping rules (bench/baselines.py); "
+        "default all, none with a bare --baselines",
+    )
+    ap.add_argument(
+        "--baseline-seeds", type=int, default=3, help="runs (seeds 0 ..) of each baseline"
+    )
+    ap.add_argument(
+        "--complete-factor",
+        type=float,
+        default=100.0,
+        help="cap on a baseline's complete run as a multiple of the engine's time",
+    )
+    ap.add_argument(
+        "--complete-cap",
+        type=float,
+        default=10.0,
+        help="cap on that cap, seconds (a run's cap is at least the DE budget)",
+    )
     ap.add_argument("--no-write", action="store_true", help="do not write bench/RESULTS.md")
     args = ap.parse_args(argv)
     if args.quick:
         args.repeats, args.de_cap = 1, min(args.de_cap, 10.0)
+        args.complete_cap = min(args.complete_cap, 10.0)
     names = args.jobs or job_names()
     unknown = sorted(set(names) - set(job_names()))
     if unknown:
@@ -707,7 +1008,17 @@ def main(argv: list[str] | None = None) -> None:
             print(f"{name}:", flush=True)
             figs.append(
                 bench_job(
-                    name, args.repeats, args.de_factor, args.de_cap, best, args.seeds, args.de_seeds
+                    name,
+                    args.repeats,
+                    args.de_factor,
+                    args.de_cap,
+                    best,
+                    args.seeds,
+                    args.de_seeds,
+                    tuple(args.baselines),
+                    args.baseline_seeds,
+                    args.complete_factor,
+                    args.complete_cap,
                 )
             )
             print(
@@ -717,6 +1028,13 @@ def main(argv: list[str] | None = None) -> None:
     total = time.perf_counter() - t0
     print()
     print(markdown_table([row(f) for f in figs]))
+    for f in figs:
+        if f.baselines:
+            print(
+                f"\n{f.name}: best complete baseline / engine {best_complete(f)}; "
+                f"DE t-match / engine {de_ratio_cell(f)}"
+            )
+            print(baseline_table(f))
     print(f"\nbench took {total / 60:.1f} min")
     if not args.no_write:
         write_results(figs, args, total, names)
