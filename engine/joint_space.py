@@ -18,6 +18,8 @@ from engine.compiled import kernel
 from engine.transforms import Array
 
 _TURNS = np.arange(-2, 3)
+#: The turns as the kernel takes them (floats, one array for every call).
+_TURNS_FLOAT = _TURNS.astype(float)
 
 
 def fill_gaps(q: Array, valid: Array) -> Array:
@@ -67,11 +69,11 @@ def fit_turns(q: Array, lower: Array, upper: Array) -> Array:
     if q.shape[-2] == 0:
         return q.copy()
     flat = np.ascontiguousarray(q.reshape((-1,) + q.shape[-2:]))
+    if not flat.flags.writeable:  # a read-only array would be a second compiled signature
+        flat = flat.copy()
     out = np.empty_like(flat)
     # Copies of the small arrays: writeable and contiguous, one compiled signature.
-    _fit_turns(
-        flat, np.array(lower, dtype=float), np.array(upper, dtype=float), _TURNS.astype(float), out
-    )
+    _fit_turns(flat, np.array(lower, dtype=float), np.array(upper, dtype=float), _TURNS_FLOAT, out)
     return out.reshape(q.shape)
 
 

@@ -28,6 +28,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -36,6 +37,7 @@ from engine.constraints.base import Trajectories
 from engine.joint_space import fill_gaps, fit_turns
 from engine.kinematics.chain import manipulability_measure
 from engine.path import PathSamples
+from engine.placement import part_matrices
 from engine.problem import Problem
 from engine.transforms import Array
 
@@ -67,9 +69,10 @@ class Evaluation:
     feasible: Array
     per_sample: Mapping[str, Array]
 
-    @property
+    @cached_property
     def penalty(self) -> Array:
-        """Sum of the penalty terms, ``(B,)``, in constraint order."""
+        """Sum of the penalty terms, ``(B,)``, in constraint order (computed once: SUMT and
+        screening read it several times per batch)."""
         total: Array | None = None
         for value in self.penalties.values():
             total = value if total is None else total + value
@@ -133,6 +136,8 @@ def joint_trajectory(
     T = problem.flange_targets(X, samples, part_poses)
     q, residual = solve_branches(problem, T, branch)
     reachable = np.all(np.isfinite(q), axis=-1)
+    if reachable.all():  # the usual case near an optimum: no gaps, no residual
+        return fit_turns(q, robot.lower, robot.upper), reachable, np.zeros(reachable.shape)
     residual = np.where(reachable, 0.0, np.maximum(residual, 0.0))
     q = fit_turns(fill_gaps(q, reachable), robot.lower, robot.upper)
     return q, reachable, residual
@@ -223,7 +228,8 @@ def evaluate(
     s = problem.samples if samples is None else samples
     robot = problem.robot
     X = np.atleast_2d(np.asarray(X, dtype=float))
-    P = problem.part_poses(X)
+    # Problem.part_poses (the placement matrix of eq. 2), compiled for the batch.
+    P = part_matrices(X)
     carried = problem.carry(X, P, s)
     part = P if carried is None else carried.part
     q, reachable, residual = joint_trajectory(problem, X, branch, s, part)

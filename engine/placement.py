@@ -8,11 +8,13 @@ search and comes back exactly (sec. 7.1.3). User inequalities bound it (eq. 22).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from functools import cached_property
 
 import numpy as np
 
+from engine.compiled import kernel
 from engine.transforms import Array, Index, Mask
 
 VARIABLES: tuple[str, ...] = ("x", "y", "z", "roll", "pitch", "yaw")
@@ -103,3 +105,46 @@ class PlacementVariables:
     def penalty(self, X: Array) -> Array:
         """User inequality penalty f_u of eq. 22: sum of squared bound violations, ``(...)``."""
         return np.sum(self.violation(X) ** 2, axis=-1)
+
+
+def part_matrices(X: Array) -> Array:
+    """[part(Omega)] of eq. 2 for placements ``X (B, V)`` (their first six variables),
+    ``(B, 4, 4)``: ``Trans(x, y, z) R`` with ``R = Rz(yaw) Ry(pitch) Rx(roll)``,
+
+        R = [[cy cp, cy sp sr - sy cr, cy sp cr + sy sr],
+             [sy cp, sy sp sr + cy cr, sy sp cr - cy sr],
+             [ -sp,        cp sr,            cp cr    ]]
+
+    (c, s: cosine and sine of roll r, pitch p, yaw y). The same numbers as
+    :func:`engine.transforms.placement_matrix`, operation for operation, in one compiled loop:
+    the optimiser builds this for every small batch, where numpy's element-by-element
+    assembly costs tens of array operations.
+    """
+    X = np.ascontiguousarray(X, dtype=float).reshape(-1, np.shape(X)[-1])
+    if not X.flags.writeable:  # a read-only array would be a second compiled signature
+        X = X.copy()
+    out = np.empty((X.shape[0], 4, 4))
+    _part_matrices(X, out)
+    return out
+
+
+@kernel
+def _part_matrices(X: Array, out: Array) -> None:  # pragma: no cover - compiled
+    """:func:`part_matrices` of ``X (B, V)`` into ``out (B, 4, 4)``."""
+    for b in range(X.shape[0]):
+        cr, sr = math.cos(X[b, 3]), math.sin(X[b, 3])
+        cp, sp = math.cos(X[b, 4]), math.sin(X[b, 4])
+        cy, sy = math.cos(X[b, 5]), math.sin(X[b, 5])
+        out[b, 0, 0] = cy * cp
+        out[b, 0, 1] = cy * sp * sr - sy * cr
+        out[b, 0, 2] = cy * sp * cr + sy * sr
+        out[b, 1, 0] = sy * cp
+        out[b, 1, 1] = sy * sp * sr + cy * cr
+        out[b, 1, 2] = sy * sp * cr - cy * sr
+        out[b, 2, 0] = -sp
+        out[b, 2, 1] = cp * sr
+        out[b, 2, 2] = cp * cr
+        for i in range(3):
+            out[b, i, 3] = X[b, i]
+            out[b, 3, i] = 0.0
+        out[b, 3, 3] = 1.0

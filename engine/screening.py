@@ -51,7 +51,8 @@ class _Branch:
     evaluations: int = 0
     failures: int = 0
     done: str = ""
-    #: The evaluation at ``z``: the batch and row of the stencil base point that was accepted.
+    #: The evaluation at ``z``: the stencil batch and the row of its base point that was
+    #: accepted (taken out of the batch only for the outcome).
     ev: tuple[Evaluation, int] | None = None
     history: list[IterationRecord] = field(default_factory=list)
 
@@ -167,14 +168,14 @@ class _Lockstep:
             r.evaluations += n + 1
         return evaluate(self.problem, X, which, stencil=n + 1)
 
-    def phi(self, rows: list[_Branch], ev: Evaluation) -> tuple[Array, Array, Evaluation]:
-        """phi, its forward-difference gradient and the base rows' evaluation."""
+    def phi(self, rows: list[_Branch], ev: Evaluation) -> tuple[Array, Array, list[int]]:
+        """phi, its forward-difference gradient and the base rows' indices in ``ev``."""
         n = self.n
         scale = np.repeat([r.f_m0 for r in rows], n + 1)
         betas = np.repeat([r.beta for r in rows], n + 1)
         values = ((ev.f_m + betas * ev.penalty) / scale).reshape(len(rows), n + 1)
-        base = np.arange(len(rows)) * (n + 1)
-        return values[:, 0], (values[:, 1:] - values[:, :1]) / self.h, ev.take(base)
+        base = list(range(0, len(rows) * (n + 1), n + 1))
+        return values[:, 0], (values[:, 1:] - values[:, :1]) / self.h, base
 
     def begin(self, branches: tuple[int, ...], starts: Array) -> list[_Branch]:
         """Every branch at its start: the starts' stencils (not timed) give each branch's
@@ -188,9 +189,9 @@ class _Lockstep:
         beta = np.asarray(beta_0(self.problem, f_m0))
         for s, f, b in zip(state, f_m0, beta):
             s.f_m0, s.beta = float(f), float(b)
-        F, G, ev0 = self.phi(state, first)
-        for i, (s, f, g) in enumerate(zip(state, F, G)):
-            s.F, s.g, s.ev = float(f), g, (ev0, i)
+        F, G, base = self.phi(state, first)
+        for s, f, g, row in zip(state, F, G, base):
+            s.F, s.g, s.ev = float(f), g, (first, row)
         return state
 
     def iteration(self, running: list[_Branch]) -> None:
@@ -210,26 +211,26 @@ class _Lockstep:
         for at most ``Tuning.screen_backtracks`` reductions of the step; the indices of the
         branches whose line search failed."""
         alpha = np.ones(len(running))
+        D = np.stack(directions)
         pending = list(range(len(running)))
         for _ in range(self.tuning.screen_backtracks + 1):
             if not pending:
                 break
             rows = [running[i] for i in pending]
-            trial = np.stack(
-                [
-                    np.clip(running[i].z + alpha[i] * directions[i], self.lo, self.hi)
-                    for i in pending
-                ]
+            # z + alpha d per branch, clipped to the box: one array operation for all of them.
+            trial = np.clip(
+                np.stack([r.z for r in rows]) + alpha[pending, None] * D[pending], self.lo, self.hi
             )
-            F_t, G_t, ev_t = self.phi(rows, self.stencils(rows, trial))
+            ev_t = self.stencils(rows, trial)
+            F_t, G_t, base = self.phi(rows, ev_t)
             retry = []
             for j, i in enumerate(pending):
                 s = running[i]
                 slope = float(s.g @ (trial[j] - s.z))
                 if np.isfinite(F_t[j]) and F_t[j] <= s.F + self.tuning.screen_armijo_c1 * slope:
                     _accept(s, trial[j], float(F_t[j]), G_t[j], self.lo, self.hi, self.tuning)
-                    s.ev = (ev_t, j)
-                    self._record(s, ev_t, j)
+                    s.ev = (ev_t, base[j])
+                    self._record(s, ev_t, base[j])
                     continue
                 alpha[i] = _backtrack(float(F_t[j]), s.F, slope, float(alpha[i]))
                 retry.append(i)
@@ -302,16 +303,17 @@ def _projected(g: Array, z: Array, lo: Array, hi: Array) -> Array:
 def _direction(s: _Branch, lo: Array, hi: Array, tuning: Tuning) -> Array:
     """The quasi-Newton step ``-H g`` of one branch, held at active bounds, capped (at
     ``screen_max_step``; ``screen_first_step`` without curvature)."""
-    g = _projected(s.g, s.z, lo, hi)
-    steepest = -g * (tuning.screen_first_step / max(float(np.max(np.abs(g))), 1e-300))
+    at_lo, at_hi = s.z <= lo, s.z >= hi
+    g = np.where((at_lo & (s.g > 0)) | (at_hi & (s.g < 0)), 0.0, s.g)  # _projected
+    steepest = -g * (tuning.screen_first_step / max(float(np.abs(g).max()), 1e-300))
     if s.H is None:
         d = steepest
     else:
         d = -s.H @ g
-        d = np.where(((s.z <= lo) & (d < 0)) | ((s.z >= hi) & (d > 0)), 0.0, d)
+        d = np.where((at_lo & (d < 0)) | (at_hi & (d > 0)), 0.0, d)
         if float(g @ d) >= 0.0:  # not a descent direction once projected
             d, s.H = steepest, None
-    big = float(np.max(np.abs(d))) if d.size else 0.0
+    big = float(np.abs(d).max()) if d.size else 0.0
     cap = tuning.screen_max_step
     return d * (cap / big) if big > cap else d
 
@@ -330,14 +332,12 @@ def _accept(s: _Branch, z: Array, F: float, g: Array, lo: Array, hi: Array, tuni
     if sy > 1e-12 * math.sqrt(float(step @ step) * yy):
         H = np.eye(len(z)) * (sy / yy) if s.H is None else s.H  # eq. 6.20
         rho = 1.0 / sy
-        # (I - rho s y^T) H (I - rho y s^T) + rho s s^T, multiplied out: one product H y.
+        # (I - rho s y^T) H (I - rho y s^T) + rho s s^T, multiplied out: one product H y; the
+        # outer products by broadcasting (s Hy^T's transpose is Hy s^T, element for element).
         Hy = H @ dy
-        s.H = (
-            H
-            - rho * (np.outer(step, Hy) + np.outer(Hy, step))
-            + (rho * rho * float(dy @ Hy) + rho) * np.outer(step, step)
-        )
-    if float(np.max(np.abs(_projected(g, z, lo, hi)))) < tuning.screen_gtol:
+        sHy = step[:, None] * Hy
+        s.H = H - rho * (sHy + sHy.T) + (rho * rho * float(dy @ Hy) + rho) * (step[:, None] * step)
+    if float(np.abs(_projected(g, z, lo, hi)).max()) < tuning.screen_gtol:
         s.done = "gradient below tolerance"
     elif decrease <= tuning.screen_ftol * max(abs(F), 1.0):
         s.done = "no further decrease"

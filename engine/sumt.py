@@ -376,7 +376,8 @@ class BranchRun:
         self.history: list[IterationRecord] = []
         #: (F, f_m, P) of every stencil base point evaluated, by the point's bytes.
         self.cache: dict[bytes, tuple[float, float, float]] = {}
-        #: The stage's stencil base rows' evaluations (exact: the plain evaluation of that point).
+        #: The stage's stencil batches by their base point's bytes: row 0 of each is the base
+        #: point's evaluation (exact: the plain evaluation of that point), taken when needed.
         self.base: dict[bytes, Evaluation] = {}
         self.bounds = self._bounds()
 
@@ -416,7 +417,7 @@ class BranchRun:
         F, ev = self._batch(zs)
         key = zc.tobytes()
         self.cache[key] = (float(F[0] * self.f_m0), float(ev.f_m[0]), float(ev.penalty[0]))
-        self.base[key] = ev.take([0])
+        self.base[key] = ev
         return float(F[0]), (F[1:] - F[0]) / self.h
 
     def _accepted(self, xk: Array) -> None:
@@ -469,11 +470,11 @@ class BranchRun:
     def _evaluation_at(self, z: Array) -> Evaluation:
         """The evaluation at ``z``: the stage's stencil base row where L-BFGS-B evaluated it,
         else one more (counted) evaluation."""
-        known = self.base.get(z.tobytes())
-        if known is None:
-            known = evaluate(self.problem, self.variables.expand(z)[None], self.branch)
-            self.evaluations += 1
-        return known
+        batch = self.base.get(z.tobytes())
+        if batch is not None:
+            return batch.take([0])
+        self.evaluations += 1
+        return evaluate(self.problem, self.variables.expand(z)[None], self.branch)
 
     def _end_stage(self) -> None:
         """The stage's minimiser becomes the best point (L-BFGS-B ends on a point it evaluated)."""
