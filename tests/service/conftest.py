@@ -21,7 +21,9 @@ from pathlib import Path
 import pytest
 from sqlalchemy import create_engine
 
+from service.queue.procrastinate_queue import ProcrastinateQueue
 from service.sandbox import DocumentSandbox, SandboxLimits
+from service.settings import Settings
 from service.store import Store
 from tests.postgres import IN_CI, fresh_database
 from tests.service.serving import Server
@@ -32,11 +34,15 @@ STORE_TABLES = ("results", "jobs", "meshes", "robots", "secrets")
 
 @pytest.fixture(scope="session")
 def pg_url() -> Iterator[str]:
-    """A fresh, uniquely named PostgreSQL database with the store's schema, for this session."""
+    """A fresh, uniquely named PostgreSQL database with the store's schema and the queue's
+    (procrastinate's tables), as ``cellplace migrate`` leaves it, for this session."""
     with fresh_database("cellplace_t_") as url:
         store = Store(url)
         store.migrate()
         store.close()
+        queue = ProcrastinateQueue(Settings(database_url=url))
+        queue.migrate()
+        queue.close()
         yield url
 
 
@@ -52,7 +58,7 @@ def _sqlite_template(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 QUEUE_TABLES = ("procrastinate_jobs", "procrastinate_workers")
 """procrastinate's tables with rows of a test's jobs and workers (applied by `cellplace
-migrate`, absent from a store migrated in-process)."""
+migrate` and by ``pg_url``; a database migrated by the store alone lacks them)."""
 
 
 def _empty_postgres(url: str) -> None:
