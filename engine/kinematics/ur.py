@@ -194,7 +194,11 @@ def _ur_solve(
 ) -> None:  # pragma: no cover - compiled; tested through solve
     """:meth:`URSolver.solve` for poses ``T (N, 4, 4)`` and ``branch (N,)``, into ``q (N, 6)``
     and ``residual (N,)``: the equations of its docstring, pose by pose, one step each
-    (:func:`_ur_shoulder`, :func:`_ur_wrist`, :func:`_ur_theta6`, :func:`_ur_arm`)."""
+    (:func:`_ur_shoulder`, :func:`_ur_wrist`, :func:`_ur_theta6`, :func:`_ur_arm`). The steps
+    pass on the sines and cosines of their angles from the atan2 / acos arguments they have
+    (:func:`_sin_cos_atan2`), not as sin and cos of the angle: per pose, ten calls of sin, cos,
+    acos and atan2 fewer for two of hypot and sqrt more (a quarter of the kernel's time), equal
+    to rounding."""
     la2, la3 = abs(a2), abs(a3)
     l_mid = 0.5 * ((la2 + la3) + abs(la2 - la3))
     theta = np.empty(6)
@@ -203,13 +207,11 @@ def _ur_solve(
         shoulder_sign = -1.0 if (branch[i] & 2) != 0 else 1.0
         wrist_sign = -1.0 if (branch[i] & 4) != 0 else 1.0
         P = T[i]
-        t1, p5x, p5y, p5z, res = _ur_shoulder(P, d4, d6, shoulder_sign)
-        s1, c1 = math.sin(t1), math.cos(t1)
-        t5, res = _ur_wrist(P, s1, c1, d4, d6, wrist_sign, res)
-        s5, c5 = math.sin(t5), math.cos(t5)
-        t6 = _ur_theta6(P, s1, c1, s5, p5x, p5y, p5z, d1, d5, l_mid, wrist_sign)
+        t1, s1, c1, p5x, p5y, p5z, res = _ur_shoulder(P, d4, d6, shoulder_sign)
+        t5, s5, c5, res = _ur_wrist(P, s1, c1, d4, d6, wrist_sign, res)
+        t6, s6, c6 = _ur_theta6(P, s1, c1, s5, p5x, p5y, p5z, d1, d5, l_mid, wrist_sign)
         t2, t3, t4, res = _ur_arm(
-            P, s1, c1, s5, c5, t6, p5x, p5y, p5z, d1, a2, a3, d5, elbow_sign, res
+            P, s1, c1, s5, c5, s6, c6, p5x, p5y, p5z, d1, a2, a3, d5, elbow_sign, res
         )
         # Rounding at exactly reachable poses (|cos| = 1 + 1e-16) is not a lack of reach.
         res = max(res - reach_tol, 0.0)
@@ -222,30 +224,43 @@ def _ur_solve(
 @kernel(inline="always")
 def _ur_shoulder(
     P: Array, d4: float, d6: float, shoulder_sign: float
-) -> tuple[float, float, float, float, float]:  # pragma: no cover - compiled
+) -> tuple[float, float, float, float, float, float, float]:  # pragma: no cover - compiled
     """Step 1 of :meth:`URSolver.solve` for the pose ``P (4, 4)``: theta1 on the shoulder
-    branch ``shoulder_sign``, the wrist-1 centre ``p5`` and the residual ``max(d4 - r5, 0)``."""
+    branch ``shoulder_sign`` with its sine and cosine, the wrist-1 centre ``p5`` and the
+    residual ``max(d4 - r5, 0)``.
+
+    With ``theta1 = a + b + pi/2``, ``a = atan2(p5y, p5x)``, ``b = +-acos(cos_phi)``:
+    ``sin theta1 = cos a cos b - sin a sin b`` and ``cos theta1 = -(sin a cos b + cos a sin b)``,
+    ``cos a = p5x / r5``, ``sin a = p5y / r5``, ``sin b = +-sqrt((1 - cos_phi)(1 + cos_phi))``.
+    """
     # Wrist-1 centre p5 = p - d6 z6.
     p5x, p5y, p5z = P[0, 3] - d6 * P[0, 2], P[1, 3] - d6 * P[1, 2], P[2, 3] - d6 * P[2, 2]
     r5 = math.hypot(p5x, p5y)
     res = max(d4 - r5, 0.0)
     cos_phi = min(max(d4 / r5, -1.0), 1.0) if r5 > 0.0 else 1.0
-    t1 = math.atan2(p5y, p5x) + shoulder_sign * math.acos(cos_phi) + math.pi / 2
-    return t1, p5x, p5y, p5z, res
+    if r5 > 0.0:
+        ca, sa = p5x / r5, p5y / r5
+    else:  # atan2(0, 0) = 0
+        ca, sa = 1.0, 0.0
+    sb = shoulder_sign * math.sqrt((1.0 - cos_phi) * (1.0 + cos_phi))
+    s1 = ca * cos_phi - sa * sb
+    c1 = -(sa * cos_phi + ca * sb)
+    return math.atan2(s1, c1), s1, c1, p5x, p5y, p5z, res
 
 
 @kernel(inline="always")
 def _ur_wrist(
     P: Array, s1: float, c1: float, d4: float, d6: float, wrist_sign: float, res: float
-) -> tuple[float, float]:  # pragma: no cover - compiled
-    """Step 2: theta5 on the wrist branch ``wrist_sign``, and ``res`` plus
-    ``d6 * max(|cos theta5| - 1, 0)``."""
+) -> tuple[float, float, float, float]:  # pragma: no cover - compiled
+    """Step 2: theta5 on the wrist branch ``wrist_sign`` with its sine and cosine
+    (:func:`_sin_cos_atan2`), and ``res`` plus ``d6 * max(|cos theta5| - 1, 0)``."""
     c5_raw = (P[0, 3] * s1 - P[1, 3] * c1 - d4) / d6
     res = res + d6 * max(abs(c5_raw) - 1.0, 0.0)
     c5_clipped = min(max(c5_raw, -1.0), 1.0)
     # |sin t5| from the flange axis' component normal to y1: accurate near s5 = 0 unlike sqrt(1 - c5^2).
     s5_abs = math.hypot(P[0, 2] * c1 + P[1, 2] * s1, P[2, 2])
-    return math.atan2(wrist_sign * s5_abs, c5_clipped), res
+    t5, s5, c5 = _sin_cos_atan2(wrist_sign * s5_abs, c5_clipped)
+    return t5, s5, c5, res
 
 
 @kernel(inline="always")
@@ -261,13 +276,15 @@ def _ur_theta6(
     d5: float,
     l_mid: float,
     wrist_sign: float,
-) -> float:  # pragma: no cover - compiled
+) -> tuple[float, float, float]:  # pragma: no cover - compiled
     """Step 3: theta6 from the orientation, or where sin theta5 vanishes the one of
-    :func:`_ur_theta6_singular`."""
+    :func:`_ur_theta6_singular`, with its sine and cosine (:func:`_sin_cos_atan2`)."""
     if abs(s5) < 1e-12:
         return _ur_theta6_singular(P, s1, c1, p5x, p5y, p5z, d1, d5, l_mid, wrist_sign)
     sgn5 = 1.0 if s5 >= 0.0 else -1.0
-    return math.atan2(sgn5 * (-P[0, 1] * s1 + P[1, 1] * c1), sgn5 * (P[0, 0] * s1 - P[1, 0] * c1))
+    return _sin_cos_atan2(
+        sgn5 * (-P[0, 1] * s1 + P[1, 1] * c1), sgn5 * (P[0, 0] * s1 - P[1, 0] * c1)
+    )
 
 
 @kernel(inline="always")
@@ -282,8 +299,8 @@ def _ur_theta6_singular(
     d5: float,
     l_mid: float,
     wrist_sign: float,
-) -> float:  # pragma: no cover - compiled
-    """theta6 at the wrist singularity (sin theta5 = 0).
+) -> tuple[float, float, float]:  # pragma: no cover - compiled
+    """theta6 at the wrist singularity (sin theta5 = 0), with its sine and cosine.
 
     z6 is parallel to axes 2-4, so t6 only swings the wrist-2 offset d5 (along z4) about it,
     and with it the 2R distance L(phi)^2 = |w|^2 + d5^2 - 2 d5 |w| cos(phi) (w: the in-plane
@@ -309,7 +326,7 @@ def _ur_theta6_singular(
     # v = R^T z4.
     v0 = P[0, 0] * z0 + P[1, 0] * z1 + P[2, 0] * z2
     v1 = P[0, 1] * z0 + P[1, 1] * z1 + P[2, 1] * z2
-    return math.atan2(-v0, -v1)
+    return _sin_cos_atan2(-v0, -v1)
 
 
 @kernel(inline="always")
@@ -319,7 +336,8 @@ def _ur_arm(
     c1: float,
     s5: float,
     c5: float,
-    t6: float,
+    s6: float,
+    c6: float,
     p5x: float,
     p5y: float,
     p5z: float,
@@ -340,7 +358,6 @@ def _ur_arm(
     Rz(t1) Tz(d1) Rx(pi/2), so a base vector v reads (w0, w2, -w1) in it, w = Rz(-t1) v.
     """
     la2, la3 = abs(a2), abs(a3)
-    s6, c6 = math.sin(t6), math.cos(t6)
     z40 = -s6 * P[0, 0] - c6 * P[0, 1]
     z41 = -s6 * P[1, 0] - c6 * P[1, 1]
     z42 = -s6 * P[2, 0] - c6 * P[2, 1]
@@ -356,11 +373,26 @@ def _ur_arm(
     res = res + max(L - (la2 + la3), 0.0) + max(abs(la2 - la3) - L, 0.0)
     c3 = min(max((L2 - a2 * a2 - a3 * a3) / (2.0 * a2 * a3), -1.0), 1.0)
     t3 = elbow_sign * math.acos(c3)
-    s3 = math.sin(t3)
-    t2 = math.atan2(ly, lx) - math.atan2(a3 * s3, a2 + a3 * math.cos(t3))
+    # sin(+-acos c3) = +-sqrt((1 - c3)(1 + c3)), cos(+-acos c3) = c3.
+    s3 = elbow_sign * math.sqrt((1.0 - c3) * (1.0 + c3))
+    # theta2 = atan2(ly, lx) - atan2(a3 s3, a2 + a3 c3), as one atan2 of the difference.
+    u, v = a2 + a3 * c3, a3 * s3
+    t2 = math.atan2(ly * u - lx * v, lx * u + ly * v)
     # R14 = Rz(t2 + t3 + t4) Rx(pi/2): its first column is (cos t234, sin t234, 0).
     t234 = math.atan2(x42, c1 * x40 + s1 * x41)
     return t2, t3, t234 - t2 - t3, res
+
+
+@kernel(inline="always")
+def _sin_cos_atan2(y: float, x: float) -> tuple[float, float, float]:  # pragma: no cover
+    """``(t, sin t, cos t)`` for ``t = atan2(y, x)``: ``sin t = y / r``, ``cos t = x / r``,
+    ``r = hypot(x, y)``; at ``r = 0`` (where atan2 still gives an angle by the zeros' signs)
+    sin and cos of that angle."""
+    t = math.atan2(y, x)
+    r = math.hypot(x, y)
+    if r > 0.0:
+        return t, y / r, x / r
+    return t, math.sin(t), math.cos(t)
 
 
 @kernel
