@@ -135,7 +135,7 @@ def joint_trajectory(
     robot = problem.robot
     T = problem.flange_targets(X, samples, part_poses)
     q, residual = solve_branches(problem, T, branch)
-    reachable = np.all(np.isfinite(q), axis=-1)
+    reachable = np.isfinite(q).all(axis=-1)
     if reachable.all():  # the usual case near an optimum: no gaps, no residual
         return fit_turns(q, robot.lower, robot.upper), reachable, np.zeros(reachable.shape)
     residual = np.where(reachable, 0.0, np.maximum(residual, 0.0))

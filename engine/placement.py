@@ -104,7 +104,7 @@ class PlacementVariables:
 
     def penalty(self, X: Array) -> Array:
         """User inequality penalty f_u of eq. 22: sum of squared bound violations, ``(...)``."""
-        return np.sum(self.violation(X) ** 2, axis=-1)
+        return (self.violation(X) ** 2).sum(axis=-1)
 
 
 def part_matrices(X: Array) -> Array:

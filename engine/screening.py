@@ -152,6 +152,8 @@ class _Lockstep:
         self.lo, self.hi = self.variables.lower[free], self.variables.upper[free]
         self.tuning = problem.settings.tuning
         self.h = fd_step(problem)
+        #: The forward-difference steps ``h e_i``, one row per free variable.
+        self.steps = np.eye(self.n) * self.h
         self.deadline = deadline
 
     def stencils(self, rows: list[_Branch], Z: Array, timed: bool = True) -> Evaluation:
@@ -161,7 +163,7 @@ class _Lockstep:
             raise Deadline
         n = self.n
         pts = np.repeat(Z[:, None, :], n + 1, axis=1)
-        pts[:, 1:] += np.eye(n) * self.h
+        pts[:, 1:] += self.steps
         X = self.variables.expand(pts.reshape(len(rows) * (n + 1), n))
         which = np.repeat([r.branch for r in rows], n + 1)
         for r in rows:

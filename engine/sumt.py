@@ -360,6 +360,8 @@ class BranchRun:
         self.incumbent = incumbent
         self.h = fd_step(problem)
         self.z = self.variables.reduce(start)
+        #: The forward-difference steps ``h e_i``, one row per free variable.
+        self.steps = np.eye(len(self.z)) * self.h
         self.ev = (
             start_evaluation
             if start_evaluation is not None
@@ -413,7 +415,7 @@ class BranchRun:
 
     def _fun(self, zc: Array) -> tuple[float, Array]:
         """F / f_m0 at ``zc`` and its forward-difference gradient (one batch of n + 1 points)."""
-        zs = np.concatenate([zc[None], zc + np.eye(len(zc)) * self.h])
+        zs = np.concatenate([zc[None], zc + self.steps])
         F, ev = self._batch(zs)
         key = zc.tobytes()
         self.cache[key] = (float(F[0] * self.f_m0), float(ev.f_m[0]), float(ev.penalty[0]))

@@ -79,9 +79,9 @@ class Clearance(Constraint):
             cutoff,
             None if carriers is None else carriers[base],
         )
-        d = np.repeat(d_base, size, axis=0)
+        d = d_base.repeat(size, axis=0)
         guard = t.problem.settings.tuning.stencil_guard_m
-        near = np.repeat(np.min(d_base, axis=-1) < sd + guard, size, axis=0)
+        near = (d_base.min(axis=-1) < sd + guard).repeat(size, axis=0)
         near[base] = False
         rows, cols = np.nonzero(near)
         if rows.size:
@@ -106,11 +106,11 @@ class Clearance(Constraint):
         else:
             d = self._distances(t.frames(), t.part_poses, cutoff, carriers)
         deficit = np.maximum(sd - d, 0.0)
-        per_sample = np.where(t.reachable, np.sum(deficit**2, axis=-1), 0.0)
-        clearance = np.min(d, axis=-1)
+        per_sample = np.where(t.reachable, (deficit**2).sum(axis=-1), 0.0)
+        clearance = d.min(axis=-1)
         return Term(
-            np.sum(t.weights[None, :] * per_sample, axis=-1),
-            np.all(clearance >= self.safe_distance, axis=-1),
+            (t.weights * per_sample).sum(axis=-1),
+            (clearance >= self.safe_distance).all(axis=-1),
             {"clearance": clearance},
         )
 

@@ -184,10 +184,12 @@ def branch_indices(branch: int | Array, n: int) -> Array:
     b = np.asarray(branch)
     if b.ndim and b.shape != (n,):
         raise ValueError(f"branch must be one index or one per pose ({n}), got shape {b.shape}")
-    if np.any((b < 0) | (b >= 8)):
+    if ((b < 0) | (b >= 8)).any():
         bad = int(np.ravel(b)[np.flatnonzero((np.ravel(b) < 0) | (np.ravel(b) >= 8))[0]])
         raise ValueError(f"branch {bad} out of range; branches are 0..7")
-    return np.array(np.broadcast_to(b, (n,)), dtype=np.int64)  # a copy: writeable, contiguous
+    if b.ndim:  # one per pose
+        return np.array(b, dtype=np.int64)  # a copy: writeable, contiguous
+    return np.full(n, int(b), dtype=np.int64)
 
 
 @dataclass(frozen=True)
@@ -302,6 +304,14 @@ class OPWSolver(AnalyticBranches):
             float(v)
             for v in (params.a1, params.a2, params.b, params.c1, params.c2, params.c3, params.c4)
         )
+        # det J's constants (see det_jacobian): a1, c2, k, phi and the signs' product s.
+        self._det_constants = (
+            float(params.a1),
+            float(params.c2),
+            math.hypot(params.a2, params.c3),
+            math.atan2(params.a2, params.c3),
+            float(np.prod(params.sign_corrections)),
+        )
 
     def solve(
         self, T: Array, branch: int | Array, seed: Array | None = None
@@ -366,21 +376,10 @@ class OPWSolver(AnalyticBranches):
         normal to that plane counts. It matches the geometric Jacobian's determinant to
         rounding (tests/engine/test_kinematics.py).
         """
-        p = self.params
         q = np.asarray(q, dtype=float)
         flat = np.ascontiguousarray(q.reshape(-1, 6))
         out = np.empty(flat.shape[0])
-        _opw_det(
-            flat,
-            self._offset,
-            self._sign,
-            p.a1,
-            p.c2,
-            math.hypot(p.a2, p.c3),
-            math.atan2(p.a2, p.c3),
-            float(np.prod(p.sign_corrections)),
-            out,
-        )
+        _opw_det(flat, self._offset, self._sign, *self._det_constants, out)
         return out.reshape(q.shape[:-1])
 
     def all_solutions(self, T: Array) -> Array:
@@ -464,8 +463,9 @@ def _opw_solve(
         m22 = co1 * s23 * r02 + s1 * s23 * r12 + c23 * r22
         m20 = co1 * s23 * r00 + s1 * s23 * r10 + c23 * r20
         m21 = co1 * s23 * r01 + s1 * s23 * r11 + c23 * r21
-        t5 = math.atan2(math.hypot(m02, m12), m22)
-        if math.hypot(m02, m12) < 1e-12:
+        s5_abs = math.hypot(m02, m12)
+        t5 = math.atan2(s5_abs, m22)
+        if s5_abs < 1e-12:
             # At the wrist singularity only t4 + t6 (t5 = 0) or t6 - t4 (t5 = pi) is defined.
             m00 = co1 * c23 * r00 + s1 * c23 * r10 - s23 * r20
             m10, m11 = co1 * r10 - s1 * r00, co1 * r11 - s1 * r01
