@@ -93,9 +93,10 @@ class Evaluation:
         """F of eq. 24 at penalty weight ``beta``, ``(B,)``."""
         return self.f_m + beta * self.penalty
 
-    def take(self, rows: np.ndarray | list[int]) -> Evaluation:
-        """The evaluation of placements ``rows`` of the batch (in that order)."""
-        idx = np.asarray(rows, dtype=np.int64)
+    def take(self, rows: np.ndarray | list[int] | slice) -> Evaluation:
+        """The evaluation of placements ``rows`` of the batch (in that order); a slice gives
+        views of this evaluation's arrays instead of copies."""
+        idx = rows if isinstance(rows, slice) else np.asarray(rows, dtype=np.int64)
         return Evaluation(
             q=self.q[idx],
             reachable=self.reachable[idx],

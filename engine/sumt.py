@@ -289,7 +289,7 @@ def _ranked(
     cuts = np.concatenate([[0], np.cumsum(sizes)])
     out, evs = [], []
     for (_X, measure), a, b in zip(candidates, cuts[:-1], cuts[1:]):
-        e = ev.take(np.arange(a, b))
+        e = ev.take(slice(a, b))
         f_m0 = max(float(np.median(e.f_m)), problem.settings.tuning.cost_floor)
         score = e.f_m + beta_0(problem, f_m0) * e.penalty - 1e-9 * measure  # stable tie-break
         out.append(np.argsort(score, kind="stable"))
