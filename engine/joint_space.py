@@ -15,7 +15,7 @@ import math
 import numpy as np
 
 from engine.compiled import kernel
-from engine.transforms import Array
+from engine.transforms import Array, Mask
 
 _TURNS = np.arange(-2, 3)
 #: The turns as the kernel takes them (floats, one array for every call).
@@ -65,34 +65,80 @@ def fit_turns(q: Array, lower: Array, upper: Array) -> Array:
     One compiled pass per trajectory and joint (the optimiser's batches are small, where numpy
     pays more per operation than the arithmetic costs).
     """
+    return _fitted(q, lower, upper, False)[0]
+
+
+def fit_trajectory(q: Array, lower: Array, upper: Array) -> tuple[Array, Mask]:
+    """IK output ``q (..., S, n)`` (NaN rows where out of reach) as a trajectory: which samples
+    are reachable (every joint finite) ``(..., S)``, and ``fit_turns(fill_gaps(q, reachable))``,
+    in the same compiled pass (numbers identical to the two calls)."""
+    return _fitted(q, lower, upper, True)
+
+
+def _fitted(q: Array, lower: Array, upper: Array, fill: bool) -> tuple[Array, Mask]:
+    """:func:`fit_turns` of ``q``, first with :func:`fill_gaps` where ``fill``, and the
+    reachable mask (all True without ``fill``)."""
     q = np.asarray(q, dtype=float)
     if q.shape[-2] == 0:
-        return q.copy()
+        return q.copy(), np.ones(q.shape[:-1], dtype=bool)
     flat = np.ascontiguousarray(q.reshape((-1,) + q.shape[-2:]))
     if not flat.flags.writeable:  # a read-only array would be a second compiled signature
         flat = flat.copy()
     out = np.empty_like(flat)
+    valid = np.ones(flat.shape[:2], dtype=bool)
     # Copies of the small arrays: writeable and contiguous, one compiled signature.
-    _fit_turns(flat, np.array(lower, dtype=float), np.array(upper, dtype=float), _TURNS_FLOAT, out)
-    return out.reshape(q.shape)
+    _fit_turns(
+        flat,
+        np.array(lower, dtype=float),
+        np.array(upper, dtype=float),
+        _TURNS_FLOAT,
+        fill,
+        out,
+        valid,
+    )
+    return out.reshape(q.shape), valid.reshape(q.shape[:-1])
 
 
 @kernel
 def _fit_turns(
-    q: Array, lower: Array, upper: Array, turns: Array, out: Array
+    q: Array, lower: Array, upper: Array, turns: Array, fill: bool, out: Array, valid: Mask
 ) -> None:  # pragma: no cover - compiled; tested through fit_turns
-    """:func:`fit_turns` of ``q (M, S, n)`` into ``out``: :func:`unwrap`, then the turn
-    ``turns[k]`` with the smallest key (squared violation, then 1e-6 x the centring)."""
+    """:func:`fit_turns` of ``q (M, S, n)`` into ``out``: where ``fill``, first the gaps
+    filled as :func:`fill_gaps` does (``valid (M, S)``: every joint finite), then
+    :func:`unwrap` and the turn ``turns[k]`` with the smallest key (squared violation, then
+    1e-6 x the centring)."""
     M, S, n = q.shape
     for m in range(M):
+        if fill:
+            first = -1
+            for s in range(S):
+                ok = True
+                for j in range(n):
+                    ok = ok and math.isfinite(q[m, s, j])
+                valid[m, s] = ok
+                if ok and first < 0:
+                    first = s
+            # The nearest earlier valid sample; before the first one, the first; none: 0.
+            src = first
+            for s in range(S):
+                if valid[m, s]:
+                    src = s
+                for j in range(n):
+                    out[m, s, j] = q[m, src, j] if src >= 0 else 0.0
+        else:
+            for s in range(S):
+                for j in range(n):
+                    out[m, s, j] = q[m, s, j]
         for j in range(n):
-            out[m, 0, j] = q[m, 0, j]
+            prev = out[m, 0, j]
             cum = 0.0
             for s in range(1, S):
-                t = np.rint((q[m, s, j] - q[m, s - 1, j]) * (0.5 / math.pi))
+                cur = out[m, s, j]
+                t = np.rint((cur - prev) * (0.5 / math.pi))
+                prev = cur
                 if not math.isnan(t):  # a NaN sample does not shift those after it
                     cum += t
-                out[m, s, j] = q[m, s, j] - (2.0 * math.pi) * cum
+                out[m, s, j] = cur - (2.0 * math.pi) * cum
             lo = hi = total = out[m, 0, j]
             for s in range(1, S):
                 v = out[m, s, j]

@@ -34,7 +34,7 @@ import numpy as np
 
 from engine.compiled import kernel
 from engine.constraints.base import Trajectories
-from engine.joint_space import fill_gaps, fit_turns
+from engine.joint_space import fit_trajectory
 from engine.kinematics.chain import manipulability_measure
 from engine.path import PathSamples
 from engine.placement import part_matrices
@@ -136,12 +136,11 @@ def joint_trajectory(
     robot = problem.robot
     T = problem.flange_targets(X, samples, part_poses)
     q, residual = solve_branches(problem, T, branch)
-    reachable = np.isfinite(q).all(axis=-1)
-    if reachable.all():  # the usual case near an optimum: no gaps, no residual
-        return fit_turns(q, robot.lower, robot.upper), reachable, np.zeros(reachable.shape)
-    residual = np.where(reachable, 0.0, np.maximum(residual, 0.0))
-    q = fit_turns(fill_gaps(q, reachable), robot.lower, robot.upper)
-    return q, reachable, residual
+    # reachable: every joint finite; q = fit_turns(fill_gaps(q, reachable)), in one pass.
+    q, reachable = fit_trajectory(q, robot.lower, robot.upper)
+    if reachable.all():  # the usual case near an optimum: no residual
+        return q, reachable, np.zeros(reachable.shape)
+    return q, reachable, np.where(reachable, 0.0, np.maximum(residual, 0.0))
 
 
 def signed_manipulability(problem: Problem, q: Array, frames: Array | None = None) -> Array:
