@@ -190,47 +190,34 @@ def compose_along(A: Array, C: Array) -> Array:
     return out
 
 
+@kernel(inline="always")
+def _rigid_product(a: Array, c: Array, out: Array) -> None:  # pragma: no cover - compiled
+    """``out = a @ c`` for rigid transforms ``a``, ``c`` (4, 4): the top three rows multiplied
+    out, the bottom row set to (0, 0, 0, 1)."""
+    for r in range(3):
+        for k in range(4):
+            out[r, k] = a[r, 0] * c[0, k] + a[r, 1] * c[1, k] + a[r, 2] * c[2, k]
+        out[r, 3] += a[r, 3]
+    out[3, 0] = out[3, 1] = out[3, 2] = 0.0
+    out[3, 3] = 1.0
+
+
 @kernel
 def _compose_along(A: Array, C: Array, out: Array) -> None:  # pragma: no cover - compiled
     for b in range(A.shape[0]):
         for s in range(A.shape[1]):
-            for r in range(3):
-                for c in range(4):
-                    out[b, s, r, c] = (
-                        A[b, s, r, 0] * C[s, 0, c]
-                        + A[b, s, r, 1] * C[s, 1, c]
-                        + A[b, s, r, 2] * C[s, 2, c]
-                    )
-                out[b, s, r, 3] += A[b, s, r, 3]
-            out[b, s, 3, 0] = out[b, s, 3, 1] = out[b, s, 3, 2] = 0.0
-            out[b, s, 3, 3] = 1.0
+            _rigid_product(A[b, s], C[s], out[b, s])
 
 
 @kernel
 def _compose_rows(A: Array, C: Array, out: Array) -> None:  # pragma: no cover - compiled
     for b in range(C.shape[0]):
         for m in range(C.shape[1]):
-            for r in range(3):
-                for c in range(4):
-                    out[b, m, r, c] = (
-                        A[b, r, 0] * C[b, m, 0, c]
-                        + A[b, r, 1] * C[b, m, 1, c]
-                        + A[b, r, 2] * C[b, m, 2, c]
-                    )
-                out[b, m, r, 3] += A[b, r, 3]
-            out[b, m, 3, 0] = out[b, m, 3, 1] = out[b, m, 3, 2] = 0.0
-            out[b, m, 3, 3] = 1.0
+            _rigid_product(A[b], C[b, m], out[b, m])
 
 
 @kernel
 def _compose_all(A: Array, C: Array, out: Array) -> None:  # pragma: no cover - compiled
     for b in range(A.shape[0]):
         for s in range(C.shape[0]):
-            for r in range(3):
-                for c in range(4):
-                    out[b, s, r, c] = (
-                        A[b, r, 0] * C[s, 0, c] + A[b, r, 1] * C[s, 1, c] + A[b, r, 2] * C[s, 2, c]
-                    )
-                out[b, s, r, 3] += A[b, r, 3]
-            out[b, s, 3, 0] = out[b, s, 3, 1] = out[b, s, 3, 2] = 0.0
-            out[b, s, 3, 3] = 1.0
+            _rigid_product(A[b], C[s], out[b, s])

@@ -11,6 +11,15 @@ from engine.extension_modules import extension_path, load_extension
 ROOT = Path(__file__).resolve().parents[2]
 
 
+def _fresh_python(code: str) -> list[str]:
+    """What ``code`` prints in a fresh interpreter at the repository's root, split in words."""
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, check=True, timeout=120,
+        cwd=ROOT,
+    )  # fmt: skip
+    return out.stdout.split()
+
+
 def test_a_missing_extension_is_none() -> None:
     assert extension_path("scipy.optimize._no_such_module") is None
     assert extension_path("no_such_package._x") is None
@@ -29,15 +38,7 @@ def test_a_solve_imports_none_of_scipys_heavy_packages() -> None:
         "heavy = ('scipy.optimize', 'scipy.linalg', 'scipy.spatial', 'scipy.sparse');"
         "print(sol.feasible, *[m in sys.modules for m in heavy])"
     )
-    out = subprocess.run(
-        [sys.executable, "-c", code],
-        capture_output=True,
-        text=True,
-        check=True,
-        timeout=120,
-        cwd=ROOT,
-    )
-    assert out.stdout.split() == ["True", "False", "False", "False", "False"]
+    assert _fresh_python(code) == ["True", "False", "False", "False", "False"]
 
 
 def test_numba_linear_algebra_runs_on_the_preloaded_lapack() -> None:
@@ -53,12 +54,4 @@ def test_numba_linear_algebra_runs_on_the_preloaded_lapack() -> None:
         "y = scipy.linalg.solve(np.array([[2.0, 1.0], [1.0, 3.0]]), np.array([1.0, 2.0]));"
         "print(before, np.allclose(x, [0.2, 0.6]), abs(d - 5.0) < 1e-12, np.allclose(x, y))"
     )
-    out = subprocess.run(
-        [sys.executable, "-c", code],
-        capture_output=True,
-        text=True,
-        check=True,
-        timeout=120,
-        cwd=ROOT,
-    )
-    assert out.stdout.split() == ["False", "True", "True", "True"]
+    assert _fresh_python(code) == ["False", "True", "True", "True"]
