@@ -1107,8 +1107,29 @@ class CollisionScene:
         N, M = F.shape[0], self._shapes.count
         thr = min(math.inf if exact_below is None else float(exact_below), self.cutoff)
         batch = self._shapes.place(F, thr)
-        # The boxes placed per sample: the part's box (any part kind: the prefilter's box),
-        # then the carried boxes.
+        P, C, placed, boxes = self._placed_boxes(N, M, part_poses, carrier_poses)
+        env_out, box_out, self_out = self._bounds(batch, boxes, thr)
+        env, env_idx = self._env.distances(batch, env_out, self._query)
+        part = np.full((N, M), math.inf)
+        if P is not None and self._part is not None:
+            part = self._part.distances(batch, box_out[0], P, placed[0], self._query)
+        selfd = self._self.distances(batch, self_out, self._query)
+        if C is not None:
+            first = 0 if P is None else 1
+            carried = self._carried.distances(
+                batch, box_out[first:], C, placed[first:], self._query
+            )
+        else:
+            carried = self._no_carried(N, M)
+        return self._table(part, env, env_idx, selfd, carried, thr)
+
+    def _placed_boxes(
+        self, N: int, M: int, part_poses: Array | None, carrier_poses: Array | None
+    ) -> tuple[Array | None, Array | None, list[Array], tuple[Array, Array, Array]]:
+        """The boxes placed per sample: the part's box (any part kind: the prefilter's box),
+        then the carried boxes. Returns the part poses ``P`` and carrier poses ``C`` (None
+        where the scene has no part / no carried box), each box's poses ``(N, 4, 4)``, and
+        the kernel's stacks: poses ``(N, B, 4, 4)``, half sizes ``(B, 3)``, exact flags."""
         P = C = None
         placed: list[Array] = []
         halves: list[Array] = []
@@ -1123,17 +1144,28 @@ class CollisionScene:
             placed += self._carried.box_poses(C)
             halves += self._carried.halves
             exact += self._carried.exact
-        B = len(placed)
-        if B == 0:
-            box_pose, box_half, box_exact = _NO_BOXES
-        elif B == 1:
-            box_pose, box_half = placed[0][:, None], halves[0][None]
-            box_exact = np.ascontiguousarray(exact[0][:, None])
+        if not placed:
+            return P, C, placed, _NO_BOXES
+        if len(placed) == 1:
+            stacks = (placed[0][:, None], halves[0][None], np.ascontiguousarray(exact[0][:, None]))
         else:
-            box_pose, box_half = np.stack(placed, axis=1), np.stack(halves)
-            box_exact = np.ascontiguousarray(np.stack(exact, axis=1))
+            stacks = (
+                np.stack(placed, axis=1),
+                np.stack(halves),
+                np.ascontiguousarray(np.stack(exact, axis=1)),
+            )
+        return P, C, placed, stacks
+
+    def _bounds(
+        self, batch: _Batch, boxes: tuple[Array, Array, Array], thr: float
+    ) -> tuple[Array, Array, Array]:
+        """:func:`engine.sphere_bounds.scene_bounds` on the placed shapes: per sample the
+        bound or exact distance of every (shape, environment box), (box, shape) and self pair:
+        ``(N, M, E)``, ``(B, N, M)``, ``(N, pairs)``."""
+        box_pose, box_half, box_exact = boxes
+        N, M = batch.samples, self._shapes.count
         env_out = np.empty((N, M, self._env.count))
-        box_out = np.empty((B, N, M))
+        box_out = np.empty((box_half.shape[0], N, M))
         self_out = np.empty((N, self._self.count))
         shapes = self._shapes
         scene_bounds(
@@ -1159,19 +1191,7 @@ class CollisionScene:
             box_out,
             self_out,
         )
-        env, env_idx = self._env.distances(batch, env_out, self._query)
-        part = np.full((N, M), math.inf)
-        if P is not None and self._part is not None:
-            part = self._part.distances(batch, box_out[0], P, placed[0], self._query)
-        selfd = self._self.distances(batch, self_out, self._query)
-        if C is not None:
-            first = 0 if P is None else 1
-            carried = self._carried.distances(
-                batch, box_out[first:], C, placed[first:], self._query
-            )
-        else:
-            carried = self._no_carried(N, M)
-        return self._table(part, env, env_idx, selfd, carried, thr)
+        return env_out, box_out, self_out
 
     def _no_carried(self, N: int, M: int) -> tuple[Array, Array]:
         """The carried columns of a scene without carried boxes: ``cutoff`` (as :meth:`_table`

@@ -110,63 +110,87 @@ def _fit_turns(
     M, S, n = q.shape
     for m in range(M):
         if fill:
-            first = -1
-            for s in range(S):
-                ok = True
-                for j in range(n):
-                    ok = ok and math.isfinite(q[m, s, j])
-                valid[m, s] = ok
-                if ok and first < 0:
-                    first = s
-            # The nearest earlier valid sample; before the first one, the first; none: 0.
-            src = first
-            for s in range(S):
-                if valid[m, s]:
-                    src = s
-                for j in range(n):
-                    out[m, s, j] = q[m, src, j] if src >= 0 else 0.0
+            _fill_path(q[m], valid[m], out[m])
         else:
             for s in range(S):
                 for j in range(n):
                     out[m, s, j] = q[m, s, j]
         for j in range(n):
-            prev = out[m, 0, j]
-            cum = 0.0
-            for s in range(1, S):
-                cur = out[m, s, j]
-                t = np.rint((cur - prev) * (0.5 / math.pi))
-                prev = cur
-                if not math.isnan(t):  # a NaN sample does not shift those after it
-                    cum += t
-                out[m, s, j] = cur - (2.0 * math.pi) * cum
-            lo = hi = total = out[m, 0, j]
-            for s in range(1, S):
-                v = out[m, s, j]
-                lo, hi, total = min(lo, v), max(hi, v), total + v
-            mid = (lower[j] + upper[j]) / 2.0
-            mean = total / S
-            best, best_key, any_inside = 0, math.inf, False
-            for k in range(turns.shape[0]):
-                shift = 2.0 * math.pi * turns[k]
-                if lo + shift >= lower[j] and hi + shift <= upper[j]:
-                    any_inside = True
-                    key = abs(mean + shift - mid) * 1e-6
-                    if key < best_key:
-                        best, best_key = k, key
-            if not any_inside:  # no copy fits: weigh the violations
-                for k in range(turns.shape[0]):
-                    shift = 2.0 * math.pi * turns[k]
-                    viol = 0.0
-                    for s in range(S):
-                        v = out[m, s, j] + shift
-                        d = max(lower[j] - v, 0.0) + max(v - upper[j], 0.0)
-                        viol += d * d
-                    key = viol * 1e6 + abs(mean + shift - mid) * 1e-6
-                    if key < best_key:
-                        best, best_key = k, key
-            shift = 2.0 * math.pi * turns[best]
+            _unwrap_joint(out[m], j)
+            shift = 2.0 * math.pi * turns[_best_turn(out[m], j, lower[j], upper[j], turns)]
             for s in range(S):
                 out[m, s, j] += shift
+
+
+@kernel(inline="always")
+def _fill_path(q: Array, valid: Mask, out: Array) -> None:  # pragma: no cover - compiled
+    """One path ``q (S, n)``: ``valid[s]`` where every joint is finite, and ``out`` each
+    sample's nearest earlier valid sample (before the first one, the first; none: 0)."""
+    S, n = q.shape
+    first = -1
+    for s in range(S):
+        ok = True
+        for j in range(n):
+            ok = ok and math.isfinite(q[s, j])
+        valid[s] = ok
+        if ok and first < 0:
+            first = s
+    src = first
+    for s in range(S):
+        if valid[s]:
+            src = s
+        for j in range(n):
+            out[s, j] = q[src, j] if src >= 0 else 0.0
+
+
+@kernel(inline="always")
+def _unwrap_joint(out: Array, j: int) -> None:  # pragma: no cover - compiled
+    """:func:`unwrap` of joint ``j`` of one path ``out (S, n)`` in place: each step's
+    multiple of 2 pi removed (a NaN sample does not shift those after it)."""
+    prev = out[0, j]
+    cum = 0.0
+    for s in range(1, out.shape[0]):
+        cur = out[s, j]
+        t = np.rint((cur - prev) * (0.5 / math.pi))
+        prev = cur
+        if not math.isnan(t):
+            cum += t
+        out[s, j] = cur - (2.0 * math.pi) * cum
+
+
+@kernel(inline="always")
+def _best_turn(
+    out: Array, j: int, lower: float, upper: float, turns: Array
+) -> int:  # pragma: no cover - compiled
+    """The index of the turn of joint ``j`` of one path ``out (S, n)``: of the copies that fit
+    the limits the most centred; when none fits, the least squared violation (then centring)."""
+    S = out.shape[0]
+    lo = hi = total = out[0, j]
+    for s in range(1, S):
+        v = out[s, j]
+        lo, hi, total = min(lo, v), max(hi, v), total + v
+    mid = (lower + upper) / 2.0
+    mean = total / S
+    best, best_key, any_inside = 0, math.inf, False
+    for k in range(turns.shape[0]):
+        shift = 2.0 * math.pi * turns[k]
+        if lo + shift >= lower and hi + shift <= upper:
+            any_inside = True
+            key = abs(mean + shift - mid) * 1e-6
+            if key < best_key:
+                best, best_key = k, key
+    if not any_inside:  # no copy fits: weigh the violations
+        for k in range(turns.shape[0]):
+            shift = 2.0 * math.pi * turns[k]
+            viol = 0.0
+            for s in range(S):
+                v = out[s, j] + shift
+                d = max(lower - v, 0.0) + max(v - upper, 0.0)
+                viol += d * d
+            key = viol * 1e6 + abs(mean + shift - mid) * 1e-6
+            if key < best_key:
+                best, best_key = k, key
+    return best
 
 
 def limit_margin(q: Array, lower: Array, upper: Array) -> Array:

@@ -52,12 +52,9 @@ def _point_box(x0: float, x1: float, x2: float, R: Array, t: Array, h: Array) ->
 
 
 @kernel(inline="always")
-def segment_box(p: Array, d: Array, h: Array) -> float:
-    """Signed distance of the segment ``p + s d`` (``s in [0, 1]``, box coordinates) to the
-    centred box of half extents ``h``: ``sqrt(min_s g^2)`` outside, minus the separating-axis
-    depth where they meet (module docstring)."""
-    # Breakpoints of g^2 in (0, 1): where a coordinate crosses a face plane.
-    s = np.empty(8)
+def _face_crossings(p: Array, d: Array, h: Array, s: Array) -> int:
+    """The breakpoints of g^2 on the segment ``p + s d``: 0, the parameters in (0, 1) where a
+    coordinate crosses a face plane of the box ``h``, and 1, sorted into ``s``; their count."""
     s[0] = 0.0
     ns = 1
     for i in range(3):
@@ -76,6 +73,14 @@ def segment_box(p: Array, d: Array, h: Array) -> float:
             s[j + 1] = s[j]
             j -= 1
         s[j + 1] = v
+    return ns
+
+
+@kernel(inline="always")
+def _least_square_gap(p: Array, d: Array, h: Array, s: Array, ns: int) -> float:
+    """``min_s g(s)^2`` over the segment: on each piece between breakpoints g^2 is the
+    quadratic ``A u^2 + 2 B u + C`` of the coordinates outside the box, minimised in closed
+    form within the piece."""
     best = math.inf
     for k in range(ns - 1):
         lo, hi = s[k], s[k + 1]
@@ -98,9 +103,13 @@ def segment_box(p: Array, d: Array, h: Array) -> float:
         g2 = (A * u + 2.0 * B) * u + C
         if g2 < best:
             best = g2
-    if best > 0.0:
-        return math.sqrt(best)
-    # The segment meets the box: minimum overlap over the facet normals (separating axes).
+    return best
+
+
+@kernel(inline="always")
+def _overlap_depth(p: Array, d: Array, h: Array) -> float:
+    """Where the segment meets the box: the minimum overlap over the separating axes (the box's
+    face normals and ``d x e_i``), at least 0."""
     c0, c1, c2 = p[0] + 0.5 * d[0], p[1] + 0.5 * d[1], p[2] + 0.5 * d[2]
     depth = min(
         h[0] + 0.5 * abs(d[0]) - abs(c0),
@@ -121,7 +130,19 @@ def segment_box(p: Array, d: Array, h: Array) -> float:
             continue
         over = h[0] * abs(n0) + h[1] * abs(n1) + h[2] * abs(n2) - abs(n0 * c0 + n1 * c1 + n2 * c2)
         depth = min(depth, over / math.sqrt(nn))
-    return -max(depth, 0.0)
+    return max(depth, 0.0)
+
+
+@kernel(inline="always")
+def segment_box(p: Array, d: Array, h: Array) -> float:
+    """Signed distance of the segment ``p + s d`` (``s in [0, 1]``, box coordinates) to the
+    centred box of half extents ``h``: ``sqrt(min_s g^2)`` outside, minus the separating-axis
+    depth where they meet (module docstring)."""
+    s = np.empty(8)
+    best = _least_square_gap(p, d, h, s, _face_crossings(p, d, h, s))
+    if best > 0.0:
+        return math.sqrt(best)
+    return -_overlap_depth(p, d, h)
 
 
 @kernel(inline="always")
@@ -192,6 +213,73 @@ def _shape_box(
     return segment_box(p, u, h) - radius
 
 
+@kernel(inline="always")
+def _place_axes(T: Array, frame: Array, axis: Array, w0: Array, d: Array) -> None:
+    """Each shape's axis in the base frame at one sample: start ``w0 (M, 3)`` and direction
+    ``d (M, 3)`` (end minus start), from its frame's pose ``T[frame[m]]``."""
+    for m in range(frame.size):
+        F = T[frame[m]]
+        for i in range(3):
+            x = F[i, 3]
+            y = F[i, 3]
+            for j in range(3):
+                x += F[i, j] * axis[m, 0, j]
+                y += F[i, j] * axis[m, 1, j]
+            w0[m, i] = x
+            d[m, i] = y - x
+
+
+@kernel(inline="always")
+def _self_bounds(
+    w0: Array,
+    d: Array,
+    ks: Array,
+    probe_r: Array,
+    bs_r: Array,
+    radius: Array,
+    seg_len2: Array,
+    pair_a: Array,
+    pair_b: Array,
+    pair_cc: Array,
+    thr: float,
+    out: Array,
+) -> None:
+    """The self pairs at one sample: capsule-capsule distances exactly; for the others the
+    bounding spheres' bound, or the probe spheres' (eq. 13-14) where that is below ``thr``."""
+    K = ks.size
+    for q in range(pair_a.size):
+        a, b = pair_a[q], pair_b[q]
+        if pair_cc[q]:
+            out[q] = (
+                _segments(
+                    w0[a, 0] - w0[b, 0],
+                    w0[a, 1] - w0[b, 1],
+                    w0[a, 2] - w0[b, 2],
+                    d[a],
+                    d[b],
+                    seg_len2[a],
+                    seg_len2[b],
+                )
+                - radius[a]
+                - radius[b]
+            )
+            continue
+        g0 = w0[a, 0] + 0.5 * d[a, 0] - w0[b, 0] - 0.5 * d[b, 0]
+        g1 = w0[a, 1] + 0.5 * d[a, 1] - w0[b, 1] - 0.5 * d[b, 1]
+        g2 = w0[a, 2] + 0.5 * d[a, 2] - w0[b, 2] - 0.5 * d[b, 2]
+        lb = math.sqrt(g0 * g0 + g1 * g1 + g2 * g2) - bs_r[a] - bs_r[b]
+        if lb < thr:
+            lb = math.inf
+            for k in range(K):
+                for j in range(K):
+                    g0 = w0[a, 0] + ks[k] * d[a, 0] - w0[b, 0] - ks[j] * d[b, 0]
+                    g1 = w0[a, 1] + ks[k] * d[a, 1] - w0[b, 1] - ks[j] * d[b, 1]
+                    g2 = w0[a, 2] + ks[k] * d[a, 2] - w0[b, 2] - ks[j] * d[b, 2]
+                    lb = min(lb, math.sqrt(g0 * g0 + g1 * g1 + g2 * g2))
+            lb -= probe_r[a] + probe_r[b]
+        out[q] = lb
+
+
 @kernel
 def scene_bounds(
     F: Array,
@@ -218,40 +306,24 @@ def scene_bounds(
 ) -> None:  # pragma: no cover - compiled
     """Every bound and primitive distance of one :meth:`CollisionScene.distances` batch.
 
-    Args:
-        F: ``(N, F, 4, 4)`` robot frames.
-        frame, axis, ks, probe_r, bs_r, radius: the shapes (:class:`engine.collision._ShapeSet`).
-        seg_len2: ``(M,)`` squared axis lengths ``|a1 - a0|^2``.
-        env_pose, env_half: ``(E, 4, 4)``, ``(E, 3)`` fixed boxes (base frame).
-        env_exact: ``(M, E)`` pairs to finish exactly here (capsule vs box).
-        box_pose, box_half: ``(N, B, 4, 4)``, ``(B, 3)`` boxes placed per sample (the part's
-            box, carried boxes).
-        box_exact: ``(M, B)`` pairs to finish exactly here.
-        pair_a, pair_b: ``(P,)`` self pairs; ``pair_cc`` ``(P,)`` True for capsule-capsule.
-        thr: bounds at or above it are final.
-        env_out: ``(N, M, E)`` result: bound, or exact distance where ``env_exact``.
-        box_out: ``(B, N, M)`` result, likewise.
-        self_out: ``(N, P)``: capsule-capsule distances; the probe-sphere bound of the others
-            (the bounding spheres' where that is at or above ``thr``).
+    Args: ``F (N, F, 4, 4)`` robot frames; ``frame, axis, ks, probe_r, bs_r, radius`` the
+    shapes (:class:`engine.collision._ShapeSet`), ``seg_len2 (M,)`` their squared axis
+    lengths; ``env_pose (E, 4, 4), env_half (E, 3)`` fixed boxes, ``env_exact (M, E)`` the
+    pairs to finish exactly here (capsule vs box); ``box_pose (N, B, 4, 4), box_half (B, 3),
+    box_exact (M, B)`` boxes placed per sample (the part's box, carried boxes), likewise;
+    ``pair_a, pair_b, pair_cc (P,)`` the self pairs, True for capsule-capsule; ``thr``:
+    bounds at or above it are final. Results: ``env_out (N, M, E)`` and ``box_out (B, N, M)``
+    the bound, or the exact distance where flagged; ``self_out (N, P)`` as
+    :func:`_self_bounds`.
     """
     N = F.shape[0]
     M = frame.size
-    K = ks.size
     w0 = np.empty((M, 3))
     d = np.empty((M, 3))
     p = np.empty(3)
     u = np.empty(3)
     for n in range(N):
-        for m in range(M):
-            T = F[n, frame[m]]
-            for i in range(3):
-                x = T[i, 3]
-                y = T[i, 3]
-                for j in range(3):
-                    x += T[i, j] * axis[m, 0, j]
-                    y += T[i, j] * axis[m, 1, j]
-                w0[m, i] = x
-                d[m, i] = y - x
+        _place_axes(F[n], frame, axis, w0, d)
         for m in range(M):
             for e in range(env_pose.shape[0]):
                 env_out[n, m, e] = _shape_box(
@@ -285,34 +357,6 @@ def scene_bounds(
                     p,
                     u,
                 )
-        for q in range(pair_a.size):
-            a, b = pair_a[q], pair_b[q]
-            if pair_cc[q]:
-                self_out[n, q] = (
-                    _segments(
-                        w0[a, 0] - w0[b, 0],
-                        w0[a, 1] - w0[b, 1],
-                        w0[a, 2] - w0[b, 2],
-                        d[a],
-                        d[b],
-                        seg_len2[a],
-                        seg_len2[b],
-                    )
-                    - radius[a]
-                    - radius[b]
-                )
-                continue
-            g0 = w0[a, 0] + 0.5 * d[a, 0] - w0[b, 0] - 0.5 * d[b, 0]
-            g1 = w0[a, 1] + 0.5 * d[a, 1] - w0[b, 1] - 0.5 * d[b, 1]
-            g2 = w0[a, 2] + 0.5 * d[a, 2] - w0[b, 2] - 0.5 * d[b, 2]
-            lb = math.sqrt(g0 * g0 + g1 * g1 + g2 * g2) - bs_r[a] - bs_r[b]
-            if lb < thr:
-                lb = math.inf
-                for k in range(K):
-                    for j in range(K):
-                        g0 = w0[a, 0] + ks[k] * d[a, 0] - w0[b, 0] - ks[j] * d[b, 0]
-                        g1 = w0[a, 1] + ks[k] * d[a, 1] - w0[b, 1] - ks[j] * d[b, 1]
-                        g2 = w0[a, 2] + ks[k] * d[a, 2] - w0[b, 2] - ks[j] * d[b, 2]
-                        lb = min(lb, math.sqrt(g0 * g0 + g1 * g1 + g2 * g2))
-                lb -= probe_r[a] + probe_r[b]
-            self_out[n, q] = lb
+        _self_bounds(
+            w0, d, ks, probe_r, bs_r, radius, seg_len2, pair_a, pair_b, pair_cc, thr, self_out[n]
+        )
