@@ -37,7 +37,6 @@ from engine.constraints.base import Trajectories
 from engine.joint_space import fit_trajectory
 from engine.kinematics.chain import manipulability_measure
 from engine.path import PathSamples
-from engine.placement import part_matrices
 from engine.problem import Problem
 from engine.transforms import Array
 
@@ -228,8 +227,7 @@ def evaluate(
     s = problem.samples if samples is None else samples
     robot = problem.robot
     X = np.atleast_2d(np.asarray(X, dtype=float))
-    # Problem.part_poses (the placement matrix of eq. 2), compiled for the batch.
-    P = part_matrices(X)
+    P = problem.part_poses(X)
     carried = problem.carry(X, P, s)
     part = P if carried is None else carried.part
     q, reachable, residual = joint_trajectory(problem, X, branch, s, part)

@@ -16,9 +16,9 @@ from engine.collision import CollisionScene
 from engine.constraints import Clearance, Constraint
 from engine.coordination import Carried, Coordination
 from engine.path import PathSamples, quadrature_samples
-from engine.placement import PlacementVariables
+from engine.placement import PlacementVariables, part_matrices
 from engine.robots.model import RobotModel
-from engine.transforms import Array, compose_all, compose_along, inverse, placement_matrix
+from engine.transforms import Array, compose_all, compose_along, inverse
 from engine.tuning import Tuning
 
 C = TypeVar("C", bound=Constraint)
@@ -110,8 +110,9 @@ class Problem:
 
     def part_poses(self, X: Array) -> Array:
         """The placed frame of placements ``X (B, 6)``, ``(B, 4, 4)``: [part(Omega)] of eq. 2,
-        or with a positioner [table_base]."""
-        return placement_matrix(X)
+        or with a positioner [table_base]; :func:`engine.placement.part_matrices`, compiled
+        for the optimiser's small batches."""
+        return part_matrices(X).reshape(np.shape(X)[:-1] + (4, 4))
 
     def carry(self, X: Array, placed: Array, samples: PathSamples | None = None) -> Carried | None:
         """Where the positioner on bases ``placed (B, 4, 4)`` (of placements ``X``) puts the

@@ -305,14 +305,13 @@ def _projected(g: Array, z: Array, lo: Array, hi: Array) -> Array:
 def _direction(s: _Branch, lo: Array, hi: Array, tuning: Tuning) -> Array:
     """The quasi-Newton step ``-H g`` of one branch, held at active bounds, capped (at
     ``screen_max_step``; ``screen_first_step`` without curvature)."""
-    at_lo, at_hi = s.z <= lo, s.z >= hi
-    g = np.where((at_lo & (s.g > 0)) | (at_hi & (s.g < 0)), 0.0, s.g)  # _projected
+    g = _projected(s.g, s.z, lo, hi)
     steepest = -g * (tuning.screen_first_step / max(float(np.abs(g).max()), 1e-300))
     if s.H is None:
         d = steepest
     else:
         d = -s.H @ g
-        d = np.where((at_lo & (d < 0)) | (at_hi & (d > 0)), 0.0, d)
+        d = np.where(((s.z <= lo) & (d < 0)) | ((s.z >= hi) & (d > 0)), 0.0, d)
         if float(g @ d) >= 0.0:  # not a descent direction once projected
             d, s.H = steepest, None
     big = float(np.abs(d).max()) if d.size else 0.0

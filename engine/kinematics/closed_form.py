@@ -340,25 +340,6 @@ class FittedSolver(AnalyticBranches):
 ClosedFormSolver = URSolver | OPWSolver | FittedSolver
 
 
-def singular_joints_and_reach(fit: ClosedFormFit) -> tuple[dict[int, float], float]:
-    """Joint index -> singular joint value, and the reach radius, as the catalog gives them for
-    the family (:func:`engine.robots.catalog.load_robot`), in the chain's joint values.
-
-    OPW: the wrist at ``theta5 = 0`` and the stretched elbow at ``theta3 = -atan2(a2, c3)``;
-    reach ``c2 + hypot(a2, c3) + c4``. UR: ``theta5 = 0`` and ``theta3 = 0``; reach
-    ``hypot(|a2| + |a3| + hypot(d5, d6), d4)``.
-    """
-    p = fit.params
-    if isinstance(p, OPWParameters):
-        theta = np.array([0.0, 0.0, -math.atan2(p.a2, p.c3), 0.0, 0.0, 0.0])
-        reach = float(p.c2 + np.hypot(p.a2, p.c3) + p.c4)
-    else:
-        theta = np.zeros(6)
-        reach = float(np.hypot(abs(p.a2) + abs(p.a3) + np.hypot(p.d5, p.d6), p.d4))
-    q = wrap_to_pi(fit.to_controller(theta))
-    return {4: float(q[4]), 2: float(q[2])}, reach
-
-
 # ------------------------------------------------------------------------------ construction
 
 
@@ -569,5 +550,4 @@ __all__ = [
     "check_fit",
     "fit_closed_form",
     "fitted_solver",
-    "singular_joints_and_reach",
 ]

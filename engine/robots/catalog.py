@@ -16,6 +16,7 @@ Frames (REP-199, docs/architecture.md): the chain runs from the controller's bas
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from functools import cache
 
@@ -383,17 +384,25 @@ def self_collision_pairs(
     return np.array(pairs, dtype=int).reshape(-1, 2)
 
 
-def _singular_and_reach(entry: CatalogEntry) -> tuple[dict[int, float], float]:
-    """Joint index (0-based) -> singular value, and the shoulder-centred reach radius."""
-    p = entry.params
+def singular_and_reach(
+    p: OPWParameters | URParameters, to_controller: Callable[[Array], Array] | None = None
+) -> tuple[dict[int, float], float]:
+    """Joint index (0-based) -> singular value, and the shoulder-centred reach radius, of an
+    arm of the OPW or UR family: the wrist at theta5 = 0 (axes 4 and 6 aligned) and the elbow
+    stretched (OPW: theta3 = -atan2(a2, c3); UR: theta3 = 0). ``to_controller`` maps the
+    family's joint angles to the arm's joint values (default: the parameters' own, OPW's
+    offsets and signs; the identity for UR); a URDF arm fitted to the family passes its fit's.
+    Reach: OPW ``c2 + hypot(a2, c3) + c4``; UR ``hypot(|a2| + |a3| + hypot(d5, d6), d4)``."""
     if isinstance(p, OPWParameters):
-        # Wrist: theta5 = 0 aligns axes 4 and 6. Elbow: theta3 = -atan2(a2, c3) stretches the arm.
-        q5 = float(p.to_controller(np.array([0, 0, 0, 0, 0.0, 0]))[4])
-        theta3 = -np.arctan2(p.a2, p.c3)
-        q3 = float(wrap_to_pi(p.to_controller(np.array([0, 0, theta3, 0, 0, 0]))[2]))
-        return {4: float(wrap_to_pi(q5)), 2: q3}, float(p.c2 + np.hypot(p.a2, p.c3) + p.c4)
-    reach = float(np.hypot(abs(p.a2) + abs(p.a3) + np.hypot(p.d5, p.d6), p.d4))
-    return {4: 0.0, 2: 0.0}, reach
+        theta = np.array([0.0, 0.0, -np.arctan2(p.a2, p.c3), 0.0, 0.0, 0.0])
+        reach = float(p.c2 + np.hypot(p.a2, p.c3) + p.c4)
+        convert = p.to_controller if to_controller is None else to_controller
+    else:
+        theta = np.zeros(6)
+        reach = float(np.hypot(abs(p.a2) + abs(p.a3) + np.hypot(p.d5, p.d6), p.d4))
+        convert = to_controller or (lambda t: t)
+    q = wrap_to_pi(convert(theta))
+    return {4: float(q[4]), 2: float(q[2])}, reach
 
 
 @cache
@@ -409,7 +418,7 @@ def load_robot(robot_id: str) -> RobotModel:
         chain = ur_chain(entry.params)
         ik = URSolver(entry.params, lower, upper)
         capsules = _ur_capsules(entry.params, entry.radii, entry.ur_offsets)
-    singular, reach = _singular_and_reach(entry)
+    singular, reach = singular_and_reach(entry.params)
     return RobotModel(
         id=entry.id,
         name=entry.name,
@@ -432,7 +441,7 @@ def load_robot(robot_id: str) -> RobotModel:
 def describe(robot_id: str) -> dict[str, object]:
     """Plain-data summary of a catalog arm for a ``cellplace robots`` listing."""
     entry = catalog_entry(robot_id)
-    _, reach = _singular_and_reach(entry)
+    _, reach = singular_and_reach(entry.params)
     kind = "opw" if isinstance(entry.params, OPWParameters) else "ur"
     return {
         "id": entry.id,

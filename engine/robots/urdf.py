@@ -41,10 +41,9 @@ from engine.kinematics.closed_form import (
     ClosedFormSolver,
     fit_closed_form,
     fitted_solver,
-    singular_joints_and_reach,
 )
 from engine.kinematics.numerical import NumericalIKSolver
-from engine.robots.catalog import self_collision_pairs
+from engine.robots.catalog import self_collision_pairs, singular_and_reach
 from engine.robots.model import Capsule, LinkShape, RobotModel
 from engine.robots.pinocchio_model import build_pinocchio_model
 from engine.robots.urdf_bounds import FIELD, check_urdf
@@ -361,7 +360,7 @@ def load_urdf_robot(
         fit = fitted.fit
         solver = fitted_solver(fit, chain, lo, hi)
         ik, det_jacobian = solver, solver.det_jacobian
-        singular, reach = singular_joints_and_reach(fit)
+        singular, reach = singular_and_reach(fit.params, fit.to_controller)
         source += (
             f"; closed-form {fit.family.upper()} IK (fitted, FK checked to {FIT_TOL:g}: "
             f"{fit.describe()})"
