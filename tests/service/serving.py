@@ -280,19 +280,21 @@ class FreezableProxy:
 
 
 def slow_job() -> dict[str, Any]:
-    """The flat-table job on an 8x denser path with 8 quadrature points a segment: the same
-    seam, about 3.5 s of solving, reporting progress all along (for cancel and kill -9)."""
+    """The flat-table job on a 32x denser path (641 frames) with 16 quadrature points a
+    segment: the same seam, about 3 s of solving on a 2-core CI machine (1 s of it when the
+    path was 8x denser with 8 points, too short for a test to catch it running), reporting
+    progress all along (for cancel, kill -9 and the dashboard's progress bar)."""
     from schemas.job import parse_job
 
     doc = json.loads((EXAMPLES / "paper_flat_table.json").read_text())
     frames = doc["path"]["frames"]
     dense: list[dict[str, Any]] = []
     for a, b in itertools.pairwise(frames):
-        for t in np.linspace(0.0, 1.0, 8, endpoint=False):
+        for t in np.linspace(0.0, 1.0, 32, endpoint=False):
             p = (1 - t) * np.asarray(a["position"]) + t * np.asarray(b["position"])
             dense.append({"position": p.tolist(), "quat_wxyz": a["quat_wxyz"]})
     dense.append(frames[-1])
-    doc["path"] = {"frames": dense, "samples_per_segment": 8}
+    doc["path"] = {"frames": dense, "samples_per_segment": 16}
     doc["name"] = "flat table, dense path"
     return parse_job(doc).model_dump(mode="json")
 

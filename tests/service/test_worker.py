@@ -152,9 +152,13 @@ def sqlite_url(tmp_path: Path) -> str:
 
 
 def make_settings(url: str, tmp_path: Path, **extra: Any) -> Settings:
+    """Settings of the workers under test: the store's claim loop on either database (these
+    tests are about its leases; procrastinate's queue on PostgreSQL, whose stalled-worker
+    recovery takes its heartbeat's 30 s, is shown in test_procrastinate.py)."""
     return Settings(
         data_dir=tmp_path,
         database_url=url,
+        queue="store",
         lease_s=LEASE_S,
         poll_interval_s=0.05,
         max_attempts=3,
