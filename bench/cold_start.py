@@ -11,7 +11,9 @@ a. **Fresh process**: each round runs ``cellplace solve JOB --out DIR --quiet`` 
    that fills numba's cache and the ``.pyc`` files (``PYTHONDONTWRITEBYTECODE`` is dropped
    from the children's environment): "with a warm cache". Reported: the median
    wall time over the rounds per tree, and their ratio. The run writes the result, the replay
-   page and every robot program, as a user's ``cellplace solve`` does.
+   page and every robot program, as a user's ``cellplace solve`` does. After each round a
+   fixed pure-Python loop in a fresh interpreter times the host itself (its speed varies by
+   up to 1.8x within an hour on this shared machine).
 b. **Imports of this tree**: which of scipy's packages a fresh catalog solve imports (none of
    ``scipy.optimize``, ``scipy.linalg``, ``scipy.spatial``, ``scipy.sparse`` is the design).
 c. **Warm worker**: in one process, the box seam on every catalog arm solved once (the cold
@@ -86,6 +88,18 @@ def solve_once(tree: Path, out: Path) -> float:
     return wall
 
 
+#: The host's speed at the moment: a fixed pure-Python loop in a fresh interpreter (about
+#: 0.7 s on a quiet core of this machine; the shared host has been seen at 1.8x that).
+_REFERENCE = "sum(range(3 * 10**7))"
+
+
+def reference_once() -> float:
+    """Wall seconds of the reference loop in a fresh ``python3``: how fast the host was."""
+    t0 = time.perf_counter()
+    subprocess.run([sys.executable, "-c", _REFERENCE], check=True)
+    return time.perf_counter() - t0
+
+
 def heavy_imports() -> list[str]:
     """The heavy packages a fresh catalog solve of this tree imports."""
     done = subprocess.run(
@@ -134,7 +148,12 @@ def section(
         f"| base {base} | {b:.2f} | {', '.join(f'{x:.2f}' for x in times['base'])} |",
         f"| this tree | {t:.2f} | {', '.join(f'{x:.2f}' for x in times['this'])} |",
         "",
-        f"This tree / base: {t / b:.2f}. Target (issue 16): under 1.5 s.",
+        f"| host reference | {statistics.median(times['reference']):.2f} | "
+        f"{', '.join(f'{x:.2f}' for x in times['reference'])} |",
+        "",
+        f"This tree / base: {t / b:.2f}. Target (issue 16): under 1.5 s. **host reference**: "
+        f"`python3 -c '{_REFERENCE}'` after each round, the host's speed then (about 0.7 s "
+        "on a quiet core; the shared host has been seen at 1.8x that).",
         "",
         "Heavy packages a fresh catalog solve of this tree imports: "
         + (", ".join(f"`{m}`" for m in heavy) if heavy else "none")
@@ -159,13 +178,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--no-write", action="store_true", help="print only")
     args = ap.parse_args(argv)
     trees = {"base": base_tree(args.base), "this": ROOT}
-    times: dict[str, list[float]] = {k: [] for k in trees}
+    times: dict[str, list[float]] = {k: [] for k in [*trees, "reference"]}
     with tempfile.TemporaryDirectory() as tmp:
         for key, tree in trees.items():  # warm-up: numba's cache, .pyc files
             solve_once(tree, Path(tmp) / key)
         for r in range(args.rounds):
             for key in ["base", "this"] if r % 2 == 0 else ["this", "base"]:
                 times[key].append(solve_once(trees[key], Path(tmp) / key))
+            times["reference"].append(reference_once())
             print(
                 f"round {r + 1}/{args.rounds}: base {times['base'][-1]:.2f} s, "
                 f"this {times['this'][-1]:.2f} s",
