@@ -41,12 +41,16 @@ from engine.transforms import Array
 
 
 @kernel(inline="always")
-def _point_box(x0: float, x1: float, x2: float, R: Array, t: Array, h: Array) -> float:
-    """``sd(x)`` of the module docstring: signed distance of ``x`` to box ``R, t, h``."""
-    y0, y1, y2 = x0 - t[0], x1 - t[1], x2 - t[2]
-    q0 = abs(y0 * R[0, 0] + y1 * R[1, 0] + y2 * R[2, 0]) - h[0]
-    q1 = abs(y0 * R[0, 1] + y1 * R[1, 1] + y2 * R[2, 1]) - h[1]
-    q2 = abs(y0 * R[0, 2] + y1 * R[1, 2] + y2 * R[2, 2]) - h[2]
+def _point_box(
+    x0: float, x1: float, x2: float, P: Array, n: int, b: int, H: Array, hb: int
+) -> float:
+    """``sd(x)`` of the module docstring: signed distance of ``x`` to the box of pose
+    ``P[n, b] = [R | t]`` and half extents ``H[hb]`` (indexed in place: no array views in the
+    hot loop)."""
+    y0, y1, y2 = x0 - P[n, b, 0, 3], x1 - P[n, b, 1, 3], x2 - P[n, b, 2, 3]
+    q0 = abs(y0 * P[n, b, 0, 0] + y1 * P[n, b, 1, 0] + y2 * P[n, b, 2, 0]) - H[hb, 0]
+    q1 = abs(y0 * P[n, b, 0, 1] + y1 * P[n, b, 1, 1] + y2 * P[n, b, 2, 1]) - H[hb, 1]
+    q2 = abs(y0 * P[n, b, 0, 2] + y1 * P[n, b, 1, 2] + y2 * P[n, b, 2, 2]) - H[hb, 2]
     a0, a1, a2 = max(q0, 0.0), max(q1, 0.0), max(q2, 0.0)
     return math.sqrt(a0 * a0 + a1 * a1 + a2 * a2) + min(max(q0, max(q1, q2)), 0.0)
 
@@ -134,11 +138,8 @@ def _overlap_depth(p: Array, d: Array, h: Array) -> float:
 
 
 @kernel(inline="always")
-def segment_box(p: Array, d: Array, h: Array) -> float:
-    """Signed distance of the segment ``p + s d`` (``s in [0, 1]``, box coordinates) to the
-    centred box of half extents ``h``: ``sqrt(min_s g^2)`` outside, minus the separating-axis
-    depth where they meet (module docstring)."""
-    s = np.empty(8)
+def _segment_box(p: Array, d: Array, h: Array, s: Array) -> float:
+    """:func:`segment_box` with the breakpoints' scratch ``s (8,)`` given."""
     best = _least_square_gap(p, d, h, s, _face_crossings(p, d, h, s))
     if best > 0.0:
         return math.sqrt(best)
@@ -146,33 +147,35 @@ def segment_box(p: Array, d: Array, h: Array) -> float:
 
 
 @kernel(inline="always")
+def segment_box(p: Array, d: Array, h: Array) -> float:
+    """Signed distance of the segment ``p + s d`` (``s in [0, 1]``, box coordinates) to the
+    centred box of half extents ``h``: ``sqrt(min_s g^2)`` outside, minus the separating-axis
+    depth where they meet (module docstring)."""
+    return _segment_box(p, d, h, np.empty(8))
+
+
+@kernel(inline="always")
 def _segments(
-    r0: float,
-    r1: float,
-    r2: float,
-    da: Array,
-    db: Array,
-    a: float,
-    e: float,
+    d: Array, a: int, b: int, r0: float, r1: float, r2: float, la: float, lb: float
 ) -> float:
-    """:func:`engine.segments.segment_distance_parts` for one pair: ``r = a0 - b0``, the
-    directions, their squared lengths ``a, e``; the same clamps in the same order."""
-    b = da[0] * db[0] + da[1] * db[1] + da[2] * db[2]
-    c = da[0] * r0 + da[1] * r1 + da[2] * r2
-    f = db[0] * r0 + db[1] * r1 + db[2] * r2
+    """:func:`engine.segments.segment_distance_parts` for one pair of axes ``d[a], d[b]``:
+    ``r = a0 - b0``, their squared lengths ``la, lb``; the same clamps in the same order."""
+    dot = d[a, 0] * d[b, 0] + d[a, 1] * d[b, 1] + d[a, 2] * d[b, 2]
+    c = d[a, 0] * r0 + d[a, 1] * r1 + d[a, 2] * r2
+    f = d[b, 0] * r0 + d[b, 1] * r1 + d[b, 2] * r2
     eps = 1e-18
-    a_safe = a if a > eps else 1.0
-    e_safe = e if e > eps else 1.0
-    denom = a * e - b * b
-    s = (b * f - c * e) / denom if denom > 1e-12 * a * e else 0.0
+    a_safe = la if la > eps else 1.0
+    e_safe = lb if lb > eps else 1.0
+    denom = la * lb - dot * dot
+    s = (dot * f - c * lb) / denom if denom > 1e-12 * la * lb else 0.0
     s = min(max(s, 0.0), 1.0)
-    t = (b * s + f) / e_safe
+    t = (dot * s + f) / e_safe
     tc = min(max(t, 0.0), 1.0)
     if t != tc:
-        s = min(max((b * tc - c) / a_safe, 0.0), 1.0)
-    x0 = r0 + s * da[0] - tc * db[0]
-    x1 = r1 + s * da[1] - tc * db[1]
-    x2 = r2 + s * da[2] - tc * db[2]
+        s = min(max((dot * tc - c) / a_safe, 0.0), 1.0)
+    x0 = r0 + s * d[a, 0] - tc * d[b, 0]
+    x1 = r1 + s * d[a, 1] - tc * d[b, 1]
+    x2 = r2 + s * d[a, 2] - tc * d[b, 2]
     return math.sqrt(x0 * x0 + x1 * x1 + x2 * x2)
 
 
@@ -180,37 +183,48 @@ def _segments(
 def _shape_box(
     w0: Array,
     d: Array,
+    m: int,
     ks: Array,
     probe_r: float,
     bs_r: float,
     radius: float,
     exact: bool,
-    R: Array,
-    t: Array,
-    h: Array,
+    P: Array,
+    n: int,
+    b: int,
+    H: Array,
+    hb: int,
     thr: float,
-    p: Array,
-    u: Array,
+    scratch: Array,
 ) -> float:
-    """One (sample, shape, box) value: the bounding sphere's bound (eq. 14); below ``thr`` the
-    probes'; below ``thr`` again and ``exact`` (a capsule), the capsule-box signed distance.
-    ``p, u``: scratch ``(3,)``."""
-    lb = _point_box(w0[0] + 0.5 * d[0], w0[1] + 0.5 * d[1], w0[2] + 0.5 * d[2], R, t, h) - bs_r
+    """One (sample, shape, box) value for shape ``m`` (axis ``w0[m]``, ``d[m]``) and the box
+    ``P[n, b]``, ``H[hb]``: the bounding sphere's bound (eq. 14); below ``thr`` the probes';
+    below ``thr`` again and ``exact`` (a capsule), the capsule-box signed distance.
+    ``scratch (4, 8)``: the segment ``p, u`` in box coordinates, the half extents, the
+    breakpoints."""
+    c0 = w0[m, 0] + 0.5 * d[m, 0]
+    c1 = w0[m, 1] + 0.5 * d[m, 1]
+    c2 = w0[m, 2] + 0.5 * d[m, 2]
+    lb = _point_box(c0, c1, c2, P, n, b, H, hb) - bs_r
     if lb >= thr:
         return lb
     lb = math.inf
     for k in range(ks.size):
-        x0, x1, x2 = w0[0] + ks[k] * d[0], w0[1] + ks[k] * d[1], w0[2] + ks[k] * d[2]
-        lb = min(lb, _point_box(x0, x1, x2, R, t, h))
+        x0 = w0[m, 0] + ks[k] * d[m, 0]
+        x1 = w0[m, 1] + ks[k] * d[m, 1]
+        x2 = w0[m, 2] + ks[k] * d[m, 2]
+        lb = min(lb, _point_box(x0, x1, x2, P, n, b, H, hb))
     lb -= probe_r
     if lb >= thr or not exact:
         return lb
     # The segment in box coordinates: p = R^T (w0 - t), u = R^T d.
-    y0, y1, y2 = w0[0] - t[0], w0[1] - t[1], w0[2] - t[2]
+    p, u, h, s = scratch[0], scratch[1], scratch[2], scratch[3]
+    y0, y1, y2 = w0[m, 0] - P[n, b, 0, 3], w0[m, 1] - P[n, b, 1, 3], w0[m, 2] - P[n, b, 2, 3]
     for j in range(3):
-        p[j] = y0 * R[0, j] + y1 * R[1, j] + y2 * R[2, j]
-        u[j] = d[0] * R[0, j] + d[1] * R[1, j] + d[2] * R[2, j]
-    return segment_box(p, u, h) - radius
+        p[j] = y0 * P[n, b, 0, j] + y1 * P[n, b, 1, j] + y2 * P[n, b, 2, j]
+        u[j] = d[m, 0] * P[n, b, 0, j] + d[m, 1] * P[n, b, 1, j] + d[m, 2] * P[n, b, 2, j]
+        h[j] = H[hb, j]
+    return _segment_box(p, u, h, s) - radius
 
 
 @kernel(inline="always")
@@ -243,26 +257,17 @@ def _self_bounds(
     pair_cc: Array,
     thr: float,
     out: Array,
+    n: int,
 ) -> None:
-    """The self pairs at one sample: capsule-capsule distances exactly; for the others the
+    """The self pairs at sample ``n`` (row ``out[n]``): capsule-capsule distances exactly; for the others the
     bounding spheres' bound, or the probe spheres' (eq. 13-14) where that is below ``thr``."""
     K = ks.size
     for q in range(pair_a.size):
         a, b = pair_a[q], pair_b[q]
         if pair_cc[q]:
-            out[q] = (
-                _segments(
-                    w0[a, 0] - w0[b, 0],
-                    w0[a, 1] - w0[b, 1],
-                    w0[a, 2] - w0[b, 2],
-                    d[a],
-                    d[b],
-                    seg_len2[a],
-                    seg_len2[b],
-                )
-                - radius[a]
-                - radius[b]
-            )
+            r0, r1, r2 = w0[a, 0] - w0[b, 0], w0[a, 1] - w0[b, 1], w0[a, 2] - w0[b, 2]
+            gap = _segments(d, a, b, r0, r1, r2, seg_len2[a], seg_len2[b])
+            out[n, q] = gap - radius[a] - radius[b]
             continue
         g0 = w0[a, 0] + 0.5 * d[a, 0] - w0[b, 0] - 0.5 * d[b, 0]
         g1 = w0[a, 1] + 0.5 * d[a, 1] - w0[b, 1] - 0.5 * d[b, 1]
@@ -277,7 +282,7 @@ def _self_bounds(
                     g2 = w0[a, 2] + ks[k] * d[a, 2] - w0[b, 2] - ks[j] * d[b, 2]
                     lb = min(lb, math.sqrt(g0 * g0 + g1 * g1 + g2 * g2))
             lb -= probe_r[a] + probe_r[b]
-        out[q] = lb
+        out[n, q] = lb
 
 
 @kernel
@@ -318,45 +323,24 @@ def scene_bounds(
     """
     N = F.shape[0]
     M = frame.size
+    E = env_pose.shape[0]
+    fixed = env_pose.reshape((1, E, 4, 4))  # indexed as the placed boxes are, sample 0
     w0 = np.empty((M, 3))
     d = np.empty((M, 3))
-    p = np.empty(3)
-    u = np.empty(3)
+    scratch = np.empty((4, 8))
     for n in range(N):
         _place_axes(F[n], frame, axis, w0, d)
         for m in range(M):
-            for e in range(env_pose.shape[0]):
+            for e in range(E):
                 env_out[n, m, e] = _shape_box(
-                    w0[m],
-                    d[m],
-                    ks,
-                    probe_r[m],
-                    bs_r[m],
-                    radius[m],
-                    env_exact[m, e],
-                    env_pose[e, :3, :3],
-                    env_pose[e, :3, 3],
-                    env_half[e],
-                    thr,
-                    p,
-                    u,
-                )
+                    w0, d, m, ks, probe_r[m], bs_r[m], radius[m], env_exact[m, e],
+                    fixed, 0, e, env_half, e, thr, scratch,
+                )  # fmt: skip
             for b in range(box_half.shape[0]):
                 box_out[b, n, m] = _shape_box(
-                    w0[m],
-                    d[m],
-                    ks,
-                    probe_r[m],
-                    bs_r[m],
-                    radius[m],
-                    box_exact[m, b],
-                    box_pose[n, b, :3, :3],
-                    box_pose[n, b, :3, 3],
-                    box_half[b],
-                    thr,
-                    p,
-                    u,
-                )
+                    w0, d, m, ks, probe_r[m], bs_r[m], radius[m], box_exact[m, b],
+                    box_pose, n, b, box_half, b, thr, scratch,
+                )  # fmt: skip
         _self_bounds(
-            w0, d, ks, probe_r, bs_r, radius, seg_len2, pair_a, pair_b, pair_cc, thr, self_out[n]
+            w0, d, ks, probe_r, bs_r, radius, seg_len2, pair_a, pair_b, pair_cc, thr, self_out, n
         )
