@@ -20,7 +20,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from engine.path import PathSamples
-from engine.positioners.down_hand import branch_count, down_hand_angles
+from engine.positioners.down_hand import branch_count, down_hand_angles, gravity_deviation
 from engine.positioners.model import PositionerModel
 from engine.transforms import Array, Index, axis_angle_to_matrix, compose_all, compose_rows
 
@@ -127,7 +127,7 @@ class Coordination:
 
     def approach(self, samples: PathSamples) -> Array:
         """``(S, 3)`` the path frames' z axes (the torch's approach) in faceplate coordinates."""
-        return np.einsum("ij,sj->si", self.fixture[:3, :3], samples.poses[:, :3, 2])
+        return samples.poses[:, :3, 2] @ self.fixture[:3, :3].T
 
     def _angles(
         self, base: Array, samples: PathSamples, u: Array, extra: Array | None
@@ -161,8 +161,7 @@ class Coordination:
         placed = compose_rows(base, self.positioner.frames(theta))  # base, links, faceplate
         plate = placed[..., -1, :, :]  # [table_base][faceplate(theta)], (B, S, 4, 4)
         if deviation is None:  # angle between R_base R_faceplate(theta) u and gravity
-            reached = np.einsum("bsij,sj->bsi", plate[..., :3, :3], u)
-            deviation = np.arccos(np.clip(reached @ self.gravity, -1.0, 1.0))
+            deviation = gravity_deviation(plate, u, self.gravity)
         part = compose_all(plate, self.fixture[None]).reshape(plate.shape)
         return Carried(part, theta, deviation, placed[..., :-1, :, :])
 

@@ -181,6 +181,25 @@ def _settle_free(theta: Array, free: Mask, lower: Array, upper: Array) -> Array:
     return theta
 
 
+@kernel
+def gravity_deviation(plate: Array, u: Array, g: Array) -> Array:  # pragma: no cover - compiled
+    """``(B, S)`` the angle between gravity ``g (3,)`` and the approach axis ``u[s]``
+    (faceplate coordinates) turned by the faceplate's rotation ``plate[b, s, :3, :3]``:
+    ``arccos(g . R u)``, clipped, the deviation from down-hand of angles the user gave
+    (:meth:`engine.coordination.Coordination.carry`). One pass, for the small batches of
+    the optimiser, where numpy's einsum on ``(B, S, 3, 3)`` costs 0.16 ms for 7 x 73."""
+    B, S = plate.shape[0], plate.shape[1]
+    out = np.empty((B, S))
+    for b in range(B):
+        for s in range(S):
+            c = 0.0
+            for i in range(3):
+                Ru = plate[b, s, i, 0] * u[s, 0] + plate[b, s, i, 1] * u[s, 1]
+                c += g[i] * (Ru + plate[b, s, i, 2] * u[s, 2])
+            out[b, s] = math.acos(min(max(c, -1.0), 1.0))
+    return out
+
+
 @kernel(inline="always")
 def _dot(a: Array, b: Array) -> float:  # pragma: no cover - compiled
     return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]

@@ -13,7 +13,7 @@ from scipy.spatial.transform import Rotation
 
 from engine.kinematics.chain import SerialChain
 from engine.positioners.catalog import load_positioner
-from engine.positioners.down_hand import branch_count, down_hand_angles
+from engine.positioners.down_hand import branch_count, down_hand_angles, gravity_deviation
 from engine.positioners.model import PositionerModel
 from engine.positioners.parametric import TiltRotateGeometry, parametric
 
@@ -293,3 +293,24 @@ def test_refuses_what_it_cannot_solve() -> None:
     )
     with pytest.raises(ValueError, match="parallel"):
         down_hand_angles(bad, np.eye(3)[None], u, DOWN)
+
+
+def test_gravity_deviation_is_the_angle_between_the_turned_axis_and_gravity() -> None:
+    """The compiled deviation of given angles: arccos(g . R u) per (base, sample), on a
+    strided view of faceplate poses as carry passes it, exact at the ends (0 and pi)."""
+    rng = np.random.default_rng(3)
+    B, S = 5, 11
+    poses = np.zeros((B, S, 3, 4, 4))
+    poses[..., :3, :3] = (
+        Rotation.random(B * S * 3, random_state=4).as_matrix().reshape(B, S, 3, 3, 3)
+    )
+    plate = poses[..., -1, :, :]  # not contiguous, as in Coordination.carry
+    u = rng.normal(size=(S, 3))
+    u /= np.linalg.norm(u, axis=-1, keepdims=True)
+    g = np.array([0.0, 0.0, -1.0])
+    expected = np.arccos(np.clip(np.einsum("bsij,sj->bsi", plate[..., :3, :3], u) @ g, -1, 1))
+    np.testing.assert_allclose(gravity_deviation(plate, u, g), expected, atol=1e-12)
+    # R u along gravity, and against it: 0 and pi, with rounding clipped.
+    up = np.broadcast_to(np.eye(4), (1, 2, 4, 4)).copy()
+    axes = np.array([[0.0, 0.0, -1.0], [0.0, 0.0, 1.0]])
+    np.testing.assert_array_equal(gravity_deviation(up, axes, g), [[0.0, np.pi]])
