@@ -11,6 +11,7 @@ when the rotation is not zero.
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -61,23 +62,30 @@ class DriveTransform:
         return float(np.linalg.norm(self.dp))
 
 
+@functools.lru_cache(maxsize=32)
 def lobatto_rule(n: int) -> tuple[Array, Array]:
     """Quadrature nodes and weights on [0, 1] for the integrals over r (eq. 10, 16, 20).
 
     ``n >= 2`` gives Gauss-Lobatto rules (nodes include r = 0 and r = 1, so the path frames are
     themselves samples and neighbouring segments share them; n = 2 is the trapezoidal rule, n = 3
     Simpson's). ``n = 1`` is the midpoint rule. Weights sum to 1.
+
+    Computed once per ``n`` (numpy's Legendre polynomials take 65 us, paid by every coarse
+    path of every solve otherwise); the arrays are read-only, being shared.
     """
     if n < 1:
         raise ValueError(f"need at least one quadrature node, got {n}")
     if n == 1:
-        return np.array([0.5]), np.array([1.0])
-    # Interior Lobatto nodes are the roots of P'_{n-1}; weights 2 / (n (n-1) P_{n-1}(x)^2) on [-1, 1].
-    P = np.polynomial.legendre.Legendre.basis(n - 1)
-    interior = np.sort(P.deriv().roots().real) if n > 2 else np.array([])
-    x = np.concatenate([[-1.0], interior, [1.0]])
-    w = 2.0 / (n * (n - 1) * P(x) ** 2)
-    return (x + 1.0) / 2.0, w / 2.0
+        nodes, weights = np.array([0.5]), np.array([1.0])
+    else:
+        # Interior Lobatto nodes: the roots of P'_{n-1}; weights 2 / (n (n-1) P_{n-1}(x)^2).
+        P = np.polynomial.legendre.Legendre.basis(n - 1)
+        interior = np.sort(P.deriv().roots().real) if n > 2 else np.array([])
+        x = np.concatenate([[-1.0], interior, [1.0]])
+        nodes, weights = (x + 1.0) / 2.0, 2.0 / (n * (n - 1) * P(x) ** 2) / 2.0
+    nodes.setflags(write=False)
+    weights.setflags(write=False)
+    return nodes, weights
 
 
 @dataclass(frozen=True)

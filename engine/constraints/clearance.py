@@ -124,7 +124,11 @@ class Clearance(Constraint):
         carriers = None if t.carried is None else t.carried.carriers
         table = self.scene.nearest(t.frames, t.part_poses, sd + prune, carriers)
         clearance = np.where(t.reachable, table.minimum, np.inf)
-        names = table.closest_names()
+        columns = table.closest_index()
+
+        def name(i: int) -> str:  # only the samples reported are named (a fine path has 1000s)
+            return " | ".join(table.closest_pair(i, columns[i]))
+
         i_min = int(np.argmin(clearance))
         violations = worst_per_run(
             t,
@@ -132,14 +136,14 @@ class Clearance(Constraint):
             sd - clearance,
             self.kinds[0],
             lambda i, n: (
-                f"{names[i]}: clearance {clearance[i] * 1e3:.1f} mm < safe distance "
+                f"{name(i)}: clearance {clearance[i] * 1e3:.1f} mm < safe distance "
                 f"{sd * 1e3:.1f} mm at {t.where(i)} ({n} samples)"
             ),
-            lambda i: names[i],
+            name,
         )
         min_clearance = float(clearance[i_min])
         figures = {
             "min_clearance": min_clearance if np.isfinite(min_clearance) else None,
-            "min_clearance_where": f"{names[i_min]} at {t.where(i_min)}",
+            "min_clearance_where": f"{name(i_min)} at {t.where(i_min)}",
         }
         return Check(violations, figures, {"clearance": clearance})
