@@ -147,7 +147,6 @@ def section(
         "|---|---|---|",
         f"| base {base} | {b:.2f} | {', '.join(f'{x:.2f}' for x in times['base'])} |",
         f"| this tree | {t:.2f} | {', '.join(f'{x:.2f}' for x in times['this'])} |",
-        "",
         f"| host reference | {statistics.median(times['reference']):.2f} | "
         f"{', '.join(f'{x:.2f}' for x in times['reference'])} |",
         "",

@@ -306,7 +306,15 @@ def bench_job(
     job = load_job(name)
     problem = build_problem(job)
     times, sol = time_engine(problem, repeats)
+    # The budgets come from these first repeats; the ratios use the engine's median over them
+    # and one solve before each DE and baseline run and after the last (the host's speed
+    # drifts by up to 1.7x within a minute here: side by side, both see the same drift).
     engine_s = statistics.median(times)
+    probes: list[float] = []
+
+    def probe() -> None:
+        probes.extend(time_engine(problem, 1)[0])
+
     o = sol.best
     # The problem of the answer: on a positioner job, the one holding its positioner branch.
     solved = sol.problem
@@ -323,9 +331,13 @@ def bench_job(
     tight, loose = o.objective * (1 + MATCH_TOLERANCE), o.objective * (1 + LOOSE_TOLERANCE)
     # DE is seeded: its time to the target varies by a factor 2 between seeds, so the median
     # over de_seeds runs is reported (figures of its best point: the seed-0 run).
-    runs = [run_de(problem, o.beta, (tight, loose), budget, seed=k) for k in range(de_seeds)]
+    runs = []
+    for k in range(de_seeds):
+        probe()
+        runs.append(run_de(problem, o.beta, (tight, loose), budget, seed=k))
     de = runs[0]
     rs = run_random(problem, o.beta, engine_s, budget, seed=0)
+    rs_at_engine = rs.at_checkpoint[engine_s]  # at the first repeats' median
     us = evaluation_cost(solved, o.X, o.branch)
     us_nc = evaluation_cost(solved.without(Clearance), o.X, o.branch)
     bk = best.get(name, {}).get("objective")
@@ -335,10 +347,18 @@ def bench_job(
     cap = max(min(complete_factor * engine_s, complete_cap), budget)
     runs_by_name: dict[str, list[BaselineRun]] = {}
     for b in baselines:
-        runs_by_name[b] = [
-            measure(problem, b, o.beta, (tight,), cap, seed) for seed in range(baseline_seeds)
-        ]
+        runs_by_name[b] = []
+        for seed in range(baseline_seeds):
+            probe()
+            runs_by_name[b].append(measure(problem, b, o.beta, (tight,), cap, seed))
         print("  " + baseline_line(runs_by_name[b], engine_s, bk, tight, budget), flush=True)
+    probe()
+    engine_s = statistics.median(times + probes)
+    print(
+        f"  engine {engine_s:.3f} s over the repeats and {len(probes)} solves beside the runs "
+        f"({min(probes):.3f} to {max(probes):.3f} s)",
+        flush=True,
+    )
     return JobFigures(
         name=name,
         robot=job.robot.id or "urdf",
@@ -352,7 +372,7 @@ def bench_job(
         collision=problem.scene is not None,
         constraints=describe_constraints(problem),
         engine_s=engine_s,
-        engine_times=times,
+        engine_times=times + probes,
         engine_f_m=o.objective,
         engine_F=F_engine,
         branch=o.branch,
@@ -374,7 +394,7 @@ def bench_job(
         de_penalty=de.best_penalty,
         de_evaluations=de.evaluations,
         engine_evaluations=int(sol.timings["evaluations"]),
-        rs_F_engine_budget=rs.at_checkpoint[engine_s],
+        rs_F_engine_budget=rs_at_engine,
         rs_F_de_budget=rs.best_F,
         rs_evaluations=rs.evaluations,
         us_per_sample=us,
@@ -529,8 +549,11 @@ def engine_section(figs: list[JobFigures], args: argparse.Namespace, total_s: fl
 
 Columns:
 
-- **engine s**: median wall time of `engine.solve(problem)` over {args.repeats} runs at seed 0
-  (all branches, certificate included; problem building excluded); **engine s (seeds)**: the
+- **engine s**: median wall time of `engine.solve(problem)` at seed 0 over {args.repeats}
+  runs and one run before each DE and baseline run and after the last (all branches,
+  certificate included; problem building excluded): the engine timed beside the runs it is
+  compared with, as the host's speed drifts (the budgets use the first {args.repeats}
+  runs' median); **engine s (seeds)**: the
   median of the solves at seeds 0 to {args.seeds - 1} (the same job drawn with other
   seeds); **engine f_m**: f_m of eq. 10 at the chosen placement (seed 0).
 - **best-known f_m**: from `bench/best_known.json` (long multi-start run, `bench/best_known.py`);
