@@ -105,47 +105,70 @@ def quat_wxyz_to_matrix(q: ArrayLike) -> Array:
 
 
 def matrix_to_quat_wxyz(R: ArrayLike) -> Array:
-    """Unit quaternion (w, x, y, z) with w >= 0 of rotations ``(..., 3, 3)`` (Shepperd's method)."""
+    """Unit quaternion (w, x, y, z) with w >= 0 of rotations ``(..., 3, 3)`` (Shepperd's method).
+
+    Each matrix takes the case of its largest of ``trace, m00, m11, m22`` (the first that
+    holds of: trace > 0, m00 the largest diagonal entry, m11 > m22, else m22), which keeps the
+    divisor ``s`` away from 0; the cases run as whole-array operations on their matrices.
+    """
     R = np.asarray(R, dtype=float)
-    flat = R.reshape(-1, 3, 3)
-    out = np.empty((flat.shape[0], 4))
-    for i, m in enumerate(flat):
-        tr = m[0, 0] + m[1, 1] + m[2, 2]
-        if tr > 0:
-            s = 2.0 * np.sqrt(tr + 1.0)
-            out[i] = [
+    m = R.reshape(-1, 3, 3)
+    out = np.empty((m.shape[0], 4))
+    d0, d1, d2 = m[:, 0, 0], m[:, 1, 1], m[:, 2, 2]
+    tr = d0 + d1 + d2
+    first = tr > 0
+    second = ~first & (d0 > d1) & (d0 > d2)
+    third = ~first & ~second & (d1 > d2)
+    fourth = ~(first | second | third)
+    cases: list[tuple[NDArray[np.bool_], tuple[int, int, int]]] = [
+        (first, (0, 0, 0)),  # the trace case: the axes unused
+        (second, (0, 1, 2)),
+        (third, (1, 0, 2)),
+        (fourth, (2, 0, 1)),
+    ]
+    for case, (mask, k) in enumerate(cases):
+        c = m[mask]
+        if case == 0:
+            s = 2.0 * np.sqrt(c[:, 0, 0] + c[:, 1, 1] + c[:, 2, 2] + 1.0)
+            q = [
                 0.25 * s,
-                (m[2, 1] - m[1, 2]) / s,
-                (m[0, 2] - m[2, 0]) / s,
-                (m[1, 0] - m[0, 1]) / s,
-            ]
-        elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
-            s = 2.0 * np.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2])
-            out[i] = [
-                (m[2, 1] - m[1, 2]) / s,
-                0.25 * s,
-                (m[0, 1] + m[1, 0]) / s,
-                (m[0, 2] + m[2, 0]) / s,
-            ]
-        elif m[1, 1] > m[2, 2]:
-            s = 2.0 * np.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2])
-            out[i] = [
-                (m[0, 2] - m[2, 0]) / s,
-                (m[0, 1] + m[1, 0]) / s,
-                0.25 * s,
-                (m[1, 2] + m[2, 1]) / s,
+                (c[:, 2, 1] - c[:, 1, 2]) / s,
+                (c[:, 0, 2] - c[:, 2, 0]) / s,
+                (c[:, 1, 0] - c[:, 0, 1]) / s,
             ]
         else:
-            s = 2.0 * np.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1])
-            out[i] = [
-                (m[1, 0] - m[0, 1]) / s,
-                (m[0, 2] + m[2, 0]) / s,
-                (m[1, 2] + m[2, 1]) / s,
-                0.25 * s,
-            ]
+            i, j, l = k  # noqa: E741 - the diagonal entry i is the largest; j, l the others
+            s = 2.0 * np.sqrt(1.0 + c[:, i, i] - c[:, j, j] - c[:, l, l])
+            q = _largest_axis_case(c, s, i)
+        out[mask] = np.stack(q, axis=-1)
     out *= np.where(out[:, :1] < 0, -1.0, 1.0)
     out /= np.linalg.norm(out, axis=-1, keepdims=True)
     return out.reshape(R.shape[:-2] + (4,))
+
+
+def _largest_axis_case(c: Array, s: Array, i: int) -> list[Array]:
+    """Shepperd's (w, x, y, z) where diagonal entry ``i`` of the matrices ``c`` is the largest
+    (``s = 2 sqrt(1 + m_ii - m_jj - m_ll)``)."""
+    if i == 0:
+        return [
+            (c[:, 2, 1] - c[:, 1, 2]) / s,
+            0.25 * s,
+            (c[:, 0, 1] + c[:, 1, 0]) / s,
+            (c[:, 0, 2] + c[:, 2, 0]) / s,
+        ]
+    if i == 1:
+        return [
+            (c[:, 0, 2] - c[:, 2, 0]) / s,
+            (c[:, 0, 1] + c[:, 1, 0]) / s,
+            0.25 * s,
+            (c[:, 1, 2] + c[:, 2, 1]) / s,
+        ]
+    return [
+        (c[:, 1, 0] - c[:, 0, 1]) / s,
+        (c[:, 0, 2] + c[:, 2, 0]) / s,
+        (c[:, 1, 2] + c[:, 2, 1]) / s,
+        0.25 * s,
+    ]
 
 
 __all__ = [

@@ -105,16 +105,18 @@ def _write_programs(job: Job, result: Result, folder: Path) -> None:
     """Every program the result can be written as (default options), into ``folder``; a
     subdivided result's pieces each get theirs. Problems are warnings: the result stands."""
     from engine.boundary import resolve_robot
-    from engine.export.programs import ProgramOptions, formats_for, write_program
+    from engine.export.programs import ProgramOptions, formats_for, write_programs
 
     try:
         robot = resolve_robot(job)
         names = formats_for(robot, result)
         pieces = range(len(result.subpaths)) if result.status == "subdivided" else [None]
         written = []
-        for name in names:
-            for piece in pieces:
-                for f in write_program(job, result, robot, name, ProgramOptions(piece=piece)):
+        for piece in pieces:  # one motion plan per piece, every format written from it
+            for name, files in write_programs(
+                job, result, robot, names, ProgramOptions(piece=piece)
+            ).items():
+                for f in files:
                     _save(folder, f.name, f.data)
                 written.append(name)
     except Exception as exc:

@@ -15,7 +15,8 @@ val3      Staubli                :mod:`engine.export.programs.val3`
 csv/json  every arm (URDF too)   :mod:`engine.export.programs.trajectory`
 ========  =====================  ==========================================
 
-:func:`formats_for` says which apply to a job's result; :func:`write_program` writes one.
+:func:`formats_for` says which apply to a job's result; :func:`write_program` writes one,
+:func:`write_programs` several from one motion plan.
 """
 
 from __future__ import annotations
@@ -36,6 +37,7 @@ from engine.export.programs.registry import (
     formats_for,
     formats_for_vendor,
     write_program,
+    write_programs,
 )
 
 __all__ = [
@@ -52,4 +54,5 @@ __all__ = [
     "formats_for_vendor",
     "motion_plan",
     "write_program",
+    "write_programs",
 ]

@@ -181,6 +181,26 @@ def write_program(
     return FORMATS[format].write(plan)
 
 
+def write_programs(
+    job: Job,
+    result: Result,
+    robot: RobotModel,
+    formats: list[str],
+    options: ProgramOptions | None = None,
+    job_id: str | None = None,
+) -> dict[str, list[ProgramFile]]:
+    """:func:`write_program` for each of ``formats``, from one motion plan: the plan does not
+    depend on the format (what can be written, its one format-wide input, is the same list
+    for every format :func:`check_request` accepts). Raises as :func:`write_program`, for the
+    first format refused."""
+    options = options or ProgramOptions()
+    cans = [check_request(f, robot.vendor, result, options.piece) for f in formats]
+    if not formats:
+        return {}
+    plan = motion_plan(job, result, robot, options, job_id, cans[0])
+    return {f: FORMATS[f].write(plan) for f in formats}
+
+
 def vendor_opw_parameters(plan: MotionPlan, vendor: str, language: str) -> OPWParameters:
     """The OPW parameters of the plan's arm, for a writer whose configuration data needs them;
     refuses another vendor's arm (and an arm without OPW kinematics) as ProgramUnavailable."""

@@ -22,10 +22,12 @@ from engine.boundary import resolve_robot
 from engine.export.programs import (
     ProgramOptions,
     ProgramUnavailable,
+    formats_for,
     motion_plan,
     trajectory_csv,
     trajectory_json,
     write_program,
+    write_programs,
 )
 from engine.robots.model import RobotModel
 from schemas.job import Job, parse_job
@@ -186,3 +188,20 @@ def test_the_golden_trajectory(solved: Callable[[str, str], Solved], fmt: str) -
     if os.environ.get("CELLPLACE_REGENERATE_GOLDEN") or not golden.exists():
         golden.write_bytes(file.data)
     assert file.data == golden.read_bytes()
+
+
+def test_several_formats_from_one_plan_are_each_formats_own_files(
+    solved: Callable[[str, str], Solved],
+) -> None:
+    """write_programs (what ``cellplace solve`` writes) gives, per format, the files that
+    write_program gives for that format alone; a format the arm cannot run is refused."""
+    s = solved("paper_box_seam", "kuka_kr6_r900")
+    names = formats_for(s.robot, s.result)
+    assert names == ["krl", "csv", "json"]
+    together = write_programs(s.job, s.result, s.robot, names, job_id=JOB_ID)
+    assert list(together) == names
+    for name in names:
+        alone = write_program(s.job, s.result, s.robot, name, job_id=JOB_ID)
+        assert [(f.name, f.data) for f in together[name]] == [(f.name, f.data) for f in alone]
+    with pytest.raises(ProgramUnavailable, match="urscript"):
+        write_programs(s.job, s.result, s.robot, ["csv", "urscript"], job_id=JOB_ID)
