@@ -55,18 +55,32 @@ silently returns the previous pair's distance.
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Any, Literal, NamedTuple, Protocol
+from types import ModuleType
+from typing import TYPE_CHECKING, Any, Literal, NamedTuple, Protocol
 
-import coal
 import numpy as np
 
 from engine.robots.model import Capsule
 from engine.segments import segment_distance as segment_distance
 from engine.sphere_bounds import scene_bounds
 from engine.transforms import Array, inverse
+
+if TYPE_CHECKING:
+    import coal
+
+
+def _coal() -> ModuleType:
+    """coal, imported where a scene first needs one of its objects: a job whose pairs the
+    compiled kernel finishes alone (capsules against boxes and each other: the paper's box
+    seam) never queries coal, and a cold process saves its 50-70 ms import."""
+    import coal
+
+    return coal
+
 
 #: Probe spheres per moving shape in the second prefilter stage: a capsule of length L is
 #: covered by spheres of radius r + L / (2 K) instead of one of radius r + L / 2.
@@ -224,6 +238,7 @@ class CarriedBox:
 
 def _hull_to_coal(points: Array, simplices: Array) -> coal.Convex:
     # coal 3.0 here is built without qhull, so scipy computes the hull and coal gets the facets.
+    coal = _coal()
     used = np.unique(simplices)
     remap = np.full(points.shape[0], -1, dtype=np.int64)
     remap[used] = np.arange(used.size)
@@ -305,7 +320,7 @@ class PartGeometry:
     box_pose: Array
     sphere_center: Array
     sphere_radius: float
-    hull: Any = None  # coal.Box or coal.Convex: the exact shape for "box"/"convex", bound else
+    hull: Any = None  # coal.Convex: the exact shape for "convex", bound else (see exact_hull)
     bvh: Any = None  # coal.BVHModelOBBRSS for "solid"/"surface"
     triangles: Array | None = None
     volume: float = math.nan
@@ -324,7 +339,6 @@ class PartGeometry:
             box_pose=pose,
             sphere_center=pose[:3, 3].copy(),
             sphere_radius=float(np.linalg.norm(size) / 2.0),
-            hull=coal.Box(*size),
             volume=float(np.prod(size)),
         )
 
@@ -371,7 +385,7 @@ class PartGeometry:
         convex = closed and hull is not None and abs(hull_volume - volume) <= 1e-6 * hull_volume
         bvh = None
         if not convex:
-            bvh = coal.BVHModelOBBRSS()
+            bvh = _coal().BVHModelOBBRSS()
             bvh.beginModel(int(Fc.shape[0]), int(V.shape[0]))
             bvh.addVertices(np.ascontiguousarray(V))
             bvh.addTriangles(np.ascontiguousarray(Fc))
@@ -388,6 +402,14 @@ class PartGeometry:
             triangles=tri,
             volume=volume,
         )
+
+    @functools.cached_property
+    def exact_hull(self) -> Any:
+        """The coal shape of the part's convex hull where it is exact or a bound: a box part's
+        coal.Box (made when first asked for), a mesh's coal.Convex; None without a hull."""
+        if self.kind == "box":
+            return _coal().Box(*(2.0 * self.box_half))
+        return self.hull
 
     def contains(self, points: Array) -> Array:
         """Boolean ``(Q,)``: points (part coordinates) inside the solid (closed meshes, boxes)."""
@@ -504,7 +526,7 @@ def _frame_of_axis(p0: Array, p1: Array) -> tuple[Array, float]:
 class _ShapeConstants(NamedTuple):
     """What the scene keeps of one moving shape (all in its robot frame's coordinates)."""
 
-    geom: Any  # coal.Capsule, coal.Sphere or coal.Box
+    geom: tuple[str, tuple[float, ...]]  # coal class name and arguments (made on first use)
     pose: Array  # (4, 4) coal frame of the geometry
     axis: Array  # (2, 3) segment the probe centres lie on
     probe_radius: float  # radius of each of the K probe spheres
@@ -516,7 +538,7 @@ def _capsule_constants(s: MovingShape, K: int) -> _ShapeConstants:
     """A capsule (or sphere): its segment is the probes' axis, K spheres of radius r + L / 2K."""
     T, L = _frame_of_axis(s.p0, s.p1)
     # coal.Capsule(radius, lz) takes the full length and stores halfLength = lz / 2.
-    geom = coal.Capsule(s.radius, L) if L > 1e-12 else coal.Sphere(s.radius)
+    geom = ("Capsule", (s.radius, L)) if L > 1e-12 else ("Sphere", (s.radius,))
     return _ShapeConstants(
         geom=geom,
         pose=T,
@@ -535,7 +557,7 @@ def _box_constants(s: MovingShape, K: int) -> _ShapeConstants:
     sub[ax] /= K
     half_axis = T[:3, ax] * s.size[ax] / 2.0
     return _ShapeConstants(
-        geom=coal.Box(*s.size),
+        geom=("Box", tuple(float(x) for x in s.size)),
         pose=T,
         axis=np.array([T[:3, 3] - half_axis, T[:3, 3] + half_axis]),
         probe_radius=np.linalg.norm(sub) / 2.0,
@@ -582,10 +604,10 @@ class _ShapeSet:
         self.probe_r = np.empty(M)
         self.thick = np.empty(M)
         self.bs_r = np.empty(M)
-        self.geoms: list[Any] = []
+        self._geom_args: list[tuple[str, tuple[float, ...]]] = []
         for i, s in enumerate(moving):
             c = _capsule_constants(s, K) if s.kind == "capsule" else _box_constants(s, K)
-            self.geoms.append(c.geom)
+            self._geom_args.append(c.geom)
             self.geom_pose[i] = c.pose
             self.axis[i] = c.axis
             self.probe_r[i] = c.probe_radius
@@ -593,6 +615,12 @@ class _ShapeSet:
             self.bs_r[i] = c.sphere_radius
         self.seg_len2 = np.sum((self.axis[:, 1] - self.axis[:, 0]) ** 2, axis=1)
         self.ks = (np.arange(K) + 0.5) / K
+
+    @functools.cached_property
+    def geoms(self) -> list[Any]:
+        """The shapes' coal geometries, made when a scene first needs a coal query."""
+        coal = _coal()
+        return [getattr(coal, kind)(*args) for kind, args in self._geom_args]
 
     def place(self, F: Array, threshold: float) -> _Batch:
         """The batch of frames ``F (N, F, 4, 4)`` at the exact-distance ``threshold``.
@@ -643,6 +671,10 @@ class _CoalQuery:
     """One coal signed-distance query with a reused request, result and transforms."""
 
     def __init__(self) -> None:
+        self._req: Any = None  # made with the first query (coal is imported then)
+
+    def _start(self) -> None:
+        coal = _coal()
         self._req = coal.DistanceRequest()
         self._req.enable_signed_distance = True
         self._res = coal.DistanceResult()
@@ -652,6 +684,8 @@ class _CoalQuery:
     def distance(self, fn: Any, rel: Array) -> float:
         """Signed distance by the functor ``fn`` of its first geometry placed at ``rel`` (in the
         frame of the second, which stays at the identity)."""
+        if self._req is None:
+            self._start()
         self._T.setRotation(rel[:3, :3])
         self._T.setTranslation(rel[:3, 3])
         self._res.clear()  # stale min_distance would prune the next BVH traversal
@@ -684,11 +718,17 @@ class _EnvironmentBoxes:
         #: ``(M, E)`` pairs the kernel finishes exactly (capsule vs box).
         self.exact = np.ascontiguousarray(np.repeat(shapes.is_capsule[:, None], E, axis=1))
         self._coal = bool(E) and not bool(np.all(shapes.is_capsule))
-        # ComputeDistance keeps raw pointers to its geometries: the scene must own them.
-        self._geoms = [coal.Box(*np.asarray(b.size, float)) for b in boxes]
-        # ComputeDistance functors cache the pair's dispatch; one per (shape, box).
-        self._fn = [[coal.ComputeDistance(g, eg) for eg in self._geoms] for g in shapes.geoms]
+        self._sizes = [tuple(float(x) for x in b.size) for b in boxes]
         self._static: Array | None = None
+
+    @functools.cached_property
+    def _fn(self) -> list[list[Any]]:
+        """ComputeDistance functors, one per (shape, box), made with the first coal query
+        (they cache the pair's dispatch)."""
+        coal = _coal()
+        # ComputeDistance keeps raw pointers to its geometries: the scene must own them.
+        self._geoms = [coal.Box(*size) for size in self._sizes]
+        return [[coal.ComputeDistance(g, eg) for eg in self._geoms] for g in self._shapes.geoms]
 
     def distances(self, batch: _Batch, lb: Array, query: _CoalQuery) -> tuple[Array, Array]:
         """``(N, M)`` distance of each shape to its nearest box, and ``(N, M)`` which box.
@@ -763,12 +803,6 @@ class _PartObstacle:
             shapes.is_capsule.copy() if part.kind == "box" else np.zeros_like(shapes.is_capsule)
         )
         self._all_exact = bool(np.all(self.exact))
-        self._fn_hull: list[Any] = []
-        self._fn_bvh: list[Any] = []
-        if part.hull is not None:
-            self._fn_hull = [coal.ComputeDistance(g, part.hull) for g in shapes.geoms]
-        if part.bvh is not None:
-            self._fn_bvh = [coal.ComputeDistance(g, part.bvh) for g in shapes.geoms]
         exact = {
             "box": self._exact_convex,
             "convex": self._exact_convex,
@@ -776,6 +810,23 @@ class _PartObstacle:
             "surface": self._exact_surface,
         }
         self._exact = exact.get(part.kind, self._exact_surface)
+
+    @functools.cached_property
+    def _fn_hull(self) -> list[Any]:
+        """ComputeDistance functors shape vs the part's hull (none without a hull), made
+        with the first coal query."""
+        hull = self.part.exact_hull
+        if hull is None:
+            return []
+        return [_coal().ComputeDistance(g, hull) for g in self._shapes.geoms]
+
+    @functools.cached_property
+    def _fn_bvh(self) -> list[Any]:
+        """ComputeDistance functors shape vs the part's triangles (a mesh that is not
+        convex), made with the first coal query."""
+        if self.part.bvh is None:
+            return []
+        return [_coal().ComputeDistance(g, self.part.bvh) for g in self._shapes.geoms]
 
     def box_poses(self, P: Array) -> Array:
         """``(N, 4, 4)`` base-frame poses of the part's box at part poses ``P (N, 4, 4)``."""
@@ -937,15 +988,18 @@ class _SelfPairs:
         self.b = np.ascontiguousarray(pairs[:, 1], dtype=np.int64)
         self.cc = np.ascontiguousarray(both)
         self._co = np.nonzero(~both)[0]
-        geoms = shapes.geoms
-        self._fn = [
-            coal.ComputeDistance(geoms[int(a)], geoms[int(b)])
-            for a, b in zip(pairs[self._co, 0], pairs[self._co, 1])
-        ]
-        #: Functor of each pair (None for capsule-capsule pairs).
-        self._fn_of: list[Any] = [None] * self.count
-        for j, fn in zip(self._co.tolist(), self._fn):
-            self._fn_of[j] = fn
+        self._pairs = pairs
+        self._shapes = shapes
+
+    @functools.cached_property
+    def _fn_of(self) -> list[Any]:
+        """ComputeDistance functor of each pair (None for capsule-capsule pairs), made with the
+        first coal query."""
+        coal, geoms, pairs = _coal(), self._shapes.geoms, self._pairs
+        fn_of: list[Any] = [None] * self.count
+        for j in self._co.tolist():
+            fn_of[j] = coal.ComputeDistance(geoms[int(pairs[j, 0])], geoms[int(pairs[j, 1])])
+        return fn_of
 
     def distances(self, batch: _Batch, out: Array, query: _CoalQuery) -> Array:
         """``(N, P)`` signed distance between the two shapes of each pair; ``out`` holds the
