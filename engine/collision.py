@@ -43,7 +43,8 @@ closed form, pairs with a box by coal) and ``_CarriedBoxes`` (one box ``_PartObs
 carried box, placed by its carrier's pose). Each call checks the frames (``_ShapeSet.place``),
 gets every bound and closed-form distance from one kernel call, and each obstacle type queries
 the rest exactly (``_CoalQuery``); ``CollisionScene._table`` caps and collects the
-results.
+results. The coal side (the module itself, the geometries, the distance functors) is made
+with a scene's first coal query: a scene the kernel finishes alone never loads coal.
 
 Reported values obey one rule: a value below the threshold ``min(exact_below, cutoff)`` is the
 exact distance; a value at or above it is a lower bound (``threshold <= reported <= true``).
