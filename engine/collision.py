@@ -989,17 +989,16 @@ class _SelfPairs:
         self.b = np.ascontiguousarray(pairs[:, 1], dtype=np.int64)
         self.cc = np.ascontiguousarray(both)
         self._co = np.nonzero(~both)[0]
-        self._pairs = pairs
         self._shapes = shapes
 
     @functools.cached_property
     def _fn_of(self) -> list[Any]:
         """ComputeDistance functor of each pair (None for capsule-capsule pairs), made with the
         first coal query."""
-        coal, geoms, pairs = _coal(), self._shapes.geoms, self._pairs
+        coal, geoms = _coal(), self._shapes.geoms
         fn_of: list[Any] = [None] * self.count
         for j in self._co.tolist():
-            fn_of[j] = coal.ComputeDistance(geoms[int(pairs[j, 0])], geoms[int(pairs[j, 1])])
+            fn_of[j] = coal.ComputeDistance(geoms[int(self.a[j])], geoms[int(self.b[j])])
         return fn_of
 
     def distances(self, batch: _Batch, out: Array, query: _CoalQuery) -> Array:

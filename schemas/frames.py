@@ -115,60 +115,53 @@ def matrix_to_quat_wxyz(R: ArrayLike) -> Array:
     m = R.reshape(-1, 3, 3)
     out = np.empty((m.shape[0], 4))
     d0, d1, d2 = m[:, 0, 0], m[:, 1, 1], m[:, 2, 2]
-    tr = d0 + d1 + d2
-    first = tr > 0
+    first = d0 + d1 + d2 > 0
     second = ~first & (d0 > d1) & (d0 > d2)
     third = ~first & ~second & (d1 > d2)
     fourth = ~(first | second | third)
-    cases: list[tuple[NDArray[np.bool_], tuple[int, int, int]]] = [
-        (first, (0, 0, 0)),  # the trace case: the axes unused
-        (second, (0, 1, 2)),
-        (third, (1, 0, 2)),
-        (fourth, (2, 0, 1)),
-    ]
-    for case, (mask, k) in enumerate(cases):
-        c = m[mask]
-        if case == 0:
-            s = 2.0 * np.sqrt(c[:, 0, 0] + c[:, 1, 1] + c[:, 2, 2] + 1.0)
-            q = [
-                0.25 * s,
-                (c[:, 2, 1] - c[:, 1, 2]) / s,
-                (c[:, 0, 2] - c[:, 2, 0]) / s,
-                (c[:, 1, 0] - c[:, 0, 1]) / s,
-            ]
-        else:
-            i, j, l = k  # noqa: E741 - the diagonal entry i is the largest; j, l the others
-            s = 2.0 * np.sqrt(1.0 + c[:, i, i] - c[:, j, j] - c[:, l, l])
-            q = _largest_axis_case(c, s, i)
-        out[mask] = np.stack(q, axis=-1)
+    for case, mask in enumerate((first, second, third, fourth)):
+        out[mask] = _shepperd_case(m[mask], case)
     out *= np.where(out[:, :1] < 0, -1.0, 1.0)
     out /= np.linalg.norm(out, axis=-1, keepdims=True)
     return out.reshape(R.shape[:-2] + (4,))
 
 
-def _largest_axis_case(c: Array, s: Array, i: int) -> list[Array]:
-    """Shepperd's (w, x, y, z) where diagonal entry ``i`` of the matrices ``c`` is the largest
-    (``s = 2 sqrt(1 + m_ii - m_jj - m_ll)``)."""
-    if i == 0:
-        return [
+def _shepperd_case(c: Array, case: int) -> Array:
+    """Shepperd's (w, x, y, z) ``(K, 4)`` of the matrices ``c (K, 3, 3)`` of one case: 0 the
+    trace, 1-3 the diagonal entry m00, m11, m22 the largest (not yet sign-fixed)."""
+    if case == 0:
+        s = 2.0 * np.sqrt(c[:, 0, 0] + c[:, 1, 1] + c[:, 2, 2] + 1.0)
+        q = [
+            0.25 * s,
+            (c[:, 2, 1] - c[:, 1, 2]) / s,
+            (c[:, 0, 2] - c[:, 2, 0]) / s,
+            (c[:, 1, 0] - c[:, 0, 1]) / s,
+        ]
+    elif case == 1:
+        s = 2.0 * np.sqrt(1.0 + c[:, 0, 0] - c[:, 1, 1] - c[:, 2, 2])
+        q = [
             (c[:, 2, 1] - c[:, 1, 2]) / s,
             0.25 * s,
             (c[:, 0, 1] + c[:, 1, 0]) / s,
             (c[:, 0, 2] + c[:, 2, 0]) / s,
         ]
-    if i == 1:
-        return [
+    elif case == 2:
+        s = 2.0 * np.sqrt(1.0 + c[:, 1, 1] - c[:, 0, 0] - c[:, 2, 2])
+        q = [
             (c[:, 0, 2] - c[:, 2, 0]) / s,
             (c[:, 0, 1] + c[:, 1, 0]) / s,
             0.25 * s,
             (c[:, 1, 2] + c[:, 2, 1]) / s,
         ]
-    return [
-        (c[:, 1, 0] - c[:, 0, 1]) / s,
-        (c[:, 0, 2] + c[:, 2, 0]) / s,
-        (c[:, 1, 2] + c[:, 2, 1]) / s,
-        0.25 * s,
-    ]
+    else:
+        s = 2.0 * np.sqrt(1.0 + c[:, 2, 2] - c[:, 0, 0] - c[:, 1, 1])
+        q = [
+            (c[:, 1, 0] - c[:, 0, 1]) / s,
+            (c[:, 0, 2] + c[:, 2, 0]) / s,
+            (c[:, 1, 2] + c[:, 2, 1]) / s,
+            0.25 * s,
+        ]
+    return np.stack(q, axis=-1)
 
 
 __all__ = [

@@ -175,10 +175,7 @@ def write_program(
             feasible placement, or a subdivided result without a valid piece; it names the
             formats that can.
     """
-    options = options or ProgramOptions()
-    can = check_request(format, robot.vendor, result, options.piece)
-    plan = motion_plan(job, result, robot, options, job_id, can)
-    return FORMATS[format].write(plan)
+    return write_programs(job, result, robot, [format], options, job_id)[format]
 
 
 def write_programs(
