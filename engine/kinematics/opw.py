@@ -400,6 +400,21 @@ def wrap_angle(w: float) -> float:
     return w
 
 
+@kernel(inline="always")
+def sin_cos_atan2(y: float, x: float) -> tuple[float, float, float]:  # pragma: no cover
+    """``(t, sin t, cos t)`` for ``t = atan2(y, x)``: ``sin t = y / r``, ``cos t = x / r``,
+    ``r = sqrt(x^2 + y^2)``; at ``r = 0`` (where atan2 still gives an angle by the zeros'
+    signs) sin and cos of that angle. For the IK kernels (here and :mod:`engine.kinematics.ur`):
+    a sine and a cosine cost about as much as an atan2. The arguments are lengths of a robot
+    (metres) or unit-vector components, so the plain square root cannot overflow; libm's
+    ``hypot``, which guards against that, costs as much as a sine."""
+    t = math.atan2(y, x)
+    r = math.sqrt(x * x + y * y)
+    if r > 0.0:
+        return t, y / r, x / r
+    return t, math.sin(t), math.cos(t)
+
+
 @kernel
 def _opw_solve(
     T: Array,
@@ -418,10 +433,17 @@ def _opw_solve(
     residual: Array,
 ) -> None:  # pragma: no cover - compiled; tested through solve
     """:meth:`OPWSolver.solve` for poses ``T (N, 4, 4)`` and ``branch (N,)``, into ``q (N, 6)``
-    and ``residual (N,)``: the equations of its docstring, pose by pose."""
+    and ``residual (N,)``: the equations of its docstring, pose by pose.
+
+    The sums of angles there are taken as one atan2 of the rotated vector, and the sines and
+    cosines the wrist needs come from the atan2 / acos arguments (:func:`sin_cos_atan2`,
+    ``sin(+-acos c) = +-sqrt((1 - c)(1 + c))``), not as sin and cos of the angles: per pose,
+    one atan2, one acos and four sines and cosines fewer (a fifth of the kernel's time),
+    equal to rounding."""
     kappa2 = a2 * a2 + c3 * c3
     k = math.sqrt(kappa2)
     phi = math.atan2(a2, c3)
+    s_phi, c_phi = math.sin(phi), math.cos(phi)
     theta = np.empty(6)
     for i in range(T.shape[0]):
         elbow_down, back, flip = (branch[i] & 1) != 0, (branch[i] & 2) != 0, (branch[i] & 4) != 0
@@ -433,37 +455,45 @@ def _opw_solve(
         r2 = cx * cx + cy * cy - b * b
         # Wrist centre inside the b-cylinder about axis 1: no shoulder angle reaches it.
         cyl_excess = math.sqrt(max(-r2, 0.0))
-        nx1 = math.sqrt(max(r2, 0.0)) - a1
-        tmp1 = math.atan2(cy, cx)
-        tmp2 = math.atan2(b, nx1 + a1)
+        u = math.sqrt(max(r2, 0.0))  # n_x1 + a1
         dz = cz - c1
+        # theta1 = atan2(Cy, Cx) -+ atan2(b, u) (- pi at the back): the angle of the vector
+        # (Cx + i Cy)(u -+ i b) (negated at the back).
         if back:
-            t1, reach_x, sgn_x = tmp1 + tmp2 - math.pi, nx1 + 2.0 * a1, -1.0
+            t1, s1, co1 = sin_cos_atan2(-(cy * u + cx * b), -(cx * u - cy * b))
+            reach_x, sgn_x = u + a1, -1.0
         else:
-            t1, reach_x, sgn_x = tmp1 - tmp2, nx1, 1.0
+            t1, s1, co1 = sin_cos_atan2(cy * u - cx * b, cx * u + cy * b)
+            reach_x, sgn_x = u - a1, 1.0
         s_sq = reach_x * reach_x + dz * dz
         s = math.sqrt(s_sq)
         res = cyl_excess + max(s - (c2 + k), 0.0) + max(abs(c2 - k) - s, 0.0)
         den = 2.0 * s * c2
         cos2 = min(max((s_sq + c2 * c2 - kappa2) / den, -1.0), 1.0) if den != 0.0 else 1.0
         cos3 = min(max((s_sq - c2 * c2 - kappa2) / (2.0 * c2 * k), -1.0), 1.0)
-        base2 = sgn_x * math.atan2(reach_x, dz)
-        # opw_kinematics pairs -acos(theta2) with +acos(theta3) in its solutions i / iii.
-        if elbow_down:
-            t2, t3 = base2 + math.acos(cos2), -math.acos(cos3) - phi
-        else:
-            t2, t3 = base2 - math.acos(cos2), math.acos(cos3) - phi
+        # opw_kinematics pairs -acos(theta2) with +acos(theta3) in its solutions i / iii:
+        # theta2 = sgn_x atan2(reach_x, dz) + e acos(cos2), theta3 = -e acos(cos3) - phi,
+        # e = +1 elbow down, -1 up.
+        e = 1.0 if elbow_down else -1.0
+        _, s_base, c_base = sin_cos_atan2(reach_x, dz)
+        s_base *= sgn_x
+        e_sin2 = e * math.sqrt((1.0 - cos2) * (1.0 + cos2))
+        s2, c2_ = s_base * cos2 + c_base * e_sin2, c_base * cos2 - s_base * e_sin2
+        t2 = math.atan2(s2, c2_)
+        t3 = -e * math.acos(cos3) - phi
+        # theta2 + theta3 = theta2 + g - phi with g = theta3 + phi: sin g = -e sqrt(1 - cos3^2).
+        s_g = -e * math.sqrt((1.0 - cos3) * (1.0 + cos3))
+        s2g, c2g = s2 * cos3 + c2_ * s_g, c2_ * cos3 - s2 * s_g
+        s23, c23 = s2g * c_phi - c2g * s_phi, c2g * c_phi + s2g * s_phi
         # Wrist: R_ce = (Rz(t1) Ry(t2 + t3))^T R = Rz(t4) Ry(t5) Rz(t6) (ZYZ Euler angles), with
         # the rows of R_0c^T x_c = (c1 c23, s1 c23, -s23), y_c = (-s1, c1, 0),
         # z_c = (c1 s23, s1 s23, c23).
-        s1, co1 = math.sin(t1), math.cos(t1)
-        s23, c23 = math.sin(t2 + t3), math.cos(t2 + t3)
         m02 = co1 * c23 * r02 + s1 * c23 * r12 - s23 * r22
         m12 = co1 * r12 - s1 * r02
         m22 = co1 * s23 * r02 + s1 * s23 * r12 + c23 * r22
         m20 = co1 * s23 * r00 + s1 * s23 * r10 + c23 * r20
         m21 = co1 * s23 * r01 + s1 * s23 * r11 + c23 * r21
-        s5_abs = math.hypot(m02, m12)
+        s5_abs = math.sqrt(m02 * m02 + m12 * m12)
         t5 = math.atan2(s5_abs, m22)
         if s5_abs < 1e-12:
             # At the wrist singularity only t4 + t6 (t5 = 0) or t6 - t4 (t5 = pi) is defined.

@@ -27,6 +27,7 @@ from engine.kinematics.opw import (
     AnalyticBranches,
     branch_indices,
     branch_of_solution,
+    sin_cos_atan2,
     turn_copies_within_limits,
     wrap_angle,
 )
@@ -196,9 +197,10 @@ def _ur_solve(
     and ``residual (N,)``: the equations of its docstring, pose by pose, one step each
     (:func:`_ur_shoulder`, :func:`_ur_wrist`, :func:`_ur_theta6`, :func:`_ur_arm`). The steps
     pass on the sines and cosines of their angles from the atan2 / acos arguments they have
-    (:func:`_sin_cos_atan2`), not as sin and cos of the angle: per pose, ten calls of sin, cos,
-    acos and atan2 fewer for two of hypot and sqrt more (a quarter of the kernel's time), equal
-    to rounding."""
+    (:func:`sin_cos_atan2`), not as sin and cos of the angle: per pose, ten calls of sin, cos,
+    acos and atan2 fewer for a few square roots more (a quarter of the kernel's time), equal
+    to rounding. Norms are plain square roots, not libm's ``hypot`` (its overflow guard
+    costs as much as a sine; lengths of a robot cannot overflow)."""
     la2, la3 = abs(a2), abs(a3)
     l_mid = 0.5 * ((la2 + la3) + abs(la2 - la3))
     theta = np.empty(6)
@@ -235,7 +237,7 @@ def _ur_shoulder(
     """
     # Wrist-1 centre p5 = p - d6 z6.
     p5x, p5y, p5z = P[0, 3] - d6 * P[0, 2], P[1, 3] - d6 * P[1, 2], P[2, 3] - d6 * P[2, 2]
-    r5 = math.hypot(p5x, p5y)
+    r5 = math.sqrt(p5x * p5x + p5y * p5y)
     res = max(d4 - r5, 0.0)
     cos_phi = min(max(d4 / r5, -1.0), 1.0) if r5 > 0.0 else 1.0
     if r5 > 0.0:
@@ -253,13 +255,14 @@ def _ur_wrist(
     P: Array, s1: float, c1: float, d4: float, d6: float, wrist_sign: float, res: float
 ) -> tuple[float, float, float, float]:  # pragma: no cover - compiled
     """Step 2: theta5 on the wrist branch ``wrist_sign`` with its sine and cosine
-    (:func:`_sin_cos_atan2`), and ``res`` plus ``d6 * max(|cos theta5| - 1, 0)``."""
+    (:func:`sin_cos_atan2`), and ``res`` plus ``d6 * max(|cos theta5| - 1, 0)``."""
     c5_raw = (P[0, 3] * s1 - P[1, 3] * c1 - d4) / d6
     res = res + d6 * max(abs(c5_raw) - 1.0, 0.0)
     c5_clipped = min(max(c5_raw, -1.0), 1.0)
     # |sin t5| from the flange axis' component normal to y1: accurate near s5 = 0 unlike sqrt(1 - c5^2).
-    s5_abs = math.hypot(P[0, 2] * c1 + P[1, 2] * s1, P[2, 2])
-    t5, s5, c5 = _sin_cos_atan2(wrist_sign * s5_abs, c5_clipped)
+    w0 = P[0, 2] * c1 + P[1, 2] * s1
+    s5_abs = math.sqrt(w0 * w0 + P[2, 2] * P[2, 2])
+    t5, s5, c5 = sin_cos_atan2(wrist_sign * s5_abs, c5_clipped)
     return t5, s5, c5, res
 
 
@@ -278,11 +281,11 @@ def _ur_theta6(
     wrist_sign: float,
 ) -> tuple[float, float, float]:  # pragma: no cover - compiled
     """Step 3: theta6 from the orientation, or where sin theta5 vanishes the one of
-    :func:`_ur_theta6_singular`, with its sine and cosine (:func:`_sin_cos_atan2`)."""
+    :func:`_ur_theta6_singular`, with its sine and cosine (:func:`sin_cos_atan2`)."""
     if abs(s5) < 1e-12:
         return _ur_theta6_singular(P, s1, c1, p5x, p5y, p5z, d1, d5, l_mid, wrist_sign)
     sgn5 = 1.0 if s5 >= 0.0 else -1.0
-    return _sin_cos_atan2(
+    return sin_cos_atan2(
         sgn5 * (-P[0, 1] * s1 + P[1, 1] * c1), sgn5 * (P[0, 0] * s1 - P[1, 0] * c1)
     )
 
@@ -326,7 +329,7 @@ def _ur_theta6_singular(
     # v = R^T z4.
     v0 = P[0, 0] * z0 + P[1, 0] * z1 + P[2, 0] * z2
     v1 = P[0, 1] * z0 + P[1, 1] * z1 + P[2, 1] * z2
-    return _sin_cos_atan2(-v0, -v1)
+    return sin_cos_atan2(-v0, -v1)
 
 
 @kernel(inline="always")
@@ -381,18 +384,6 @@ def _ur_arm(
     # R14 = Rz(t2 + t3 + t4) Rx(pi/2): its first column is (cos t234, sin t234, 0).
     t234 = math.atan2(x42, c1 * x40 + s1 * x41)
     return t2, t3, t234 - t2 - t3, res
-
-
-@kernel(inline="always")
-def _sin_cos_atan2(y: float, x: float) -> tuple[float, float, float]:  # pragma: no cover
-    """``(t, sin t, cos t)`` for ``t = atan2(y, x)``: ``sin t = y / r``, ``cos t = x / r``,
-    ``r = hypot(x, y)``; at ``r = 0`` (where atan2 still gives an angle by the zeros' signs)
-    sin and cos of that angle."""
-    t = math.atan2(y, x)
-    r = math.hypot(x, y)
-    if r > 0.0:
-        return t, y / r, x / r
-    return t, math.sin(t), math.cos(t)
 
 
 @kernel
