@@ -447,11 +447,12 @@ def _opw_solve(
     theta = np.empty(6)
     for i in range(T.shape[0]):
         elbow_down, back, flip = (branch[i] & 1) != 0, (branch[i] & 2) != 0, (branch[i] & 4) != 0
-        r00, r01, r02 = T[i, 0, 0], T[i, 0, 1], T[i, 0, 2]
-        r10, r11, r12 = T[i, 1, 0], T[i, 1, 1], T[i, 1, 2]
-        r20, r21, r22 = T[i, 2, 0], T[i, 2, 1], T[i, 2, 2]
         # Wrist centre C = p - c4 R e_z.
-        cx, cy, cz = T[i, 0, 3] - c4 * r02, T[i, 1, 3] - c4 * r12, T[i, 2, 3] - c4 * r22
+        cx, cy, cz = (
+            T[i, 0, 3] - c4 * T[i, 0, 2],
+            T[i, 1, 3] - c4 * T[i, 1, 2],
+            T[i, 2, 3] - c4 * T[i, 2, 2],
+        )
         r2 = cx * cx + cy * cy - b * b
         # Wrist centre inside the b-cylinder about axis 1: no shoulder angle reaches it.
         cyl_excess = math.sqrt(max(-r2, 0.0))
@@ -485,24 +486,7 @@ def _opw_solve(
         s_g = -e * math.sqrt((1.0 - cos3) * (1.0 + cos3))
         s2g, c2g = s2 * cos3 + c2_ * s_g, c2_ * cos3 - s2 * s_g
         s23, c23 = s2g * c_phi - c2g * s_phi, c2g * c_phi + s2g * s_phi
-        # Wrist: R_ce = (Rz(t1) Ry(t2 + t3))^T R = Rz(t4) Ry(t5) Rz(t6) (ZYZ Euler angles), with
-        # the rows of R_0c^T x_c = (c1 c23, s1 c23, -s23), y_c = (-s1, c1, 0),
-        # z_c = (c1 s23, s1 s23, c23).
-        m02 = co1 * c23 * r02 + s1 * c23 * r12 - s23 * r22
-        m12 = co1 * r12 - s1 * r02
-        m22 = co1 * s23 * r02 + s1 * s23 * r12 + c23 * r22
-        m20 = co1 * s23 * r00 + s1 * s23 * r10 + c23 * r20
-        m21 = co1 * s23 * r01 + s1 * s23 * r11 + c23 * r21
-        s5_abs = math.sqrt(m02 * m02 + m12 * m12)
-        t5 = math.atan2(s5_abs, m22)
-        if s5_abs < 1e-12:
-            # At the wrist singularity only t4 + t6 (t5 = 0) or t6 - t4 (t5 = pi) is defined.
-            m00 = co1 * c23 * r00 + s1 * c23 * r10 - s23 * r20
-            m10, m11 = co1 * r10 - s1 * r00, co1 * r11 - s1 * r01
-            t4 = 0.0
-            t6 = math.atan2(m10, m00) if m22 > 0 else math.atan2(m10, m11)
-        else:
-            t4, t6 = math.atan2(m12, m02), math.atan2(m21, -m20)
+        t4, t5, t6 = _opw_wrist(T, i, s1, co1, s23, c23)
         if flip:
             t4, t5, t6 = t4 + math.pi, -t5, t6 - math.pi
         # Rounding at exactly reachable poses (|cos| = 1 + 1e-16) is not a lack of reach.
@@ -511,6 +495,36 @@ def _opw_solve(
         theta[0], theta[1], theta[2], theta[3], theta[4], theta[5] = t1, t2, t3, t4, t5, t6
         for j in range(6):
             q[i, j] = np.nan if res > 0.0 else wrap_angle((theta[j] + offset[j]) * sign[j])
+
+
+@kernel(inline="always")
+def _opw_wrist(
+    T: Array, i: int, s1: float, co1: float, s23: float, c23: float
+) -> tuple[float, float, float]:  # pragma: no cover - compiled; tested through solve
+    """theta4..6 of pose ``T[i]`` (no flip) from the sines and cosines of theta1 and
+    theta2 + theta3."""
+    r00, r01, r02 = T[i, 0, 0], T[i, 0, 1], T[i, 0, 2]
+    r10, r11, r12 = T[i, 1, 0], T[i, 1, 1], T[i, 1, 2]
+    r20, r21, r22 = T[i, 2, 0], T[i, 2, 1], T[i, 2, 2]
+    # Wrist: R_ce = (Rz(t1) Ry(t2 + t3))^T R = Rz(t4) Ry(t5) Rz(t6) (ZYZ Euler angles), with
+    # the rows of R_0c^T x_c = (c1 c23, s1 c23, -s23), y_c = (-s1, c1, 0),
+    # z_c = (c1 s23, s1 s23, c23).
+    m02 = co1 * c23 * r02 + s1 * c23 * r12 - s23 * r22
+    m12 = co1 * r12 - s1 * r02
+    m22 = co1 * s23 * r02 + s1 * s23 * r12 + c23 * r22
+    m20 = co1 * s23 * r00 + s1 * s23 * r10 + c23 * r20
+    m21 = co1 * s23 * r01 + s1 * s23 * r11 + c23 * r21
+    s5_abs = math.sqrt(m02 * m02 + m12 * m12)
+    t5 = math.atan2(s5_abs, m22)
+    if s5_abs < 1e-12:
+        # At the wrist singularity only t4 + t6 (t5 = 0) or t6 - t4 (t5 = pi) is defined.
+        m00 = co1 * c23 * r00 + s1 * c23 * r10 - s23 * r20
+        m10, m11 = co1 * r10 - s1 * r00, co1 * r11 - s1 * r01
+        t4 = 0.0
+        t6 = math.atan2(m10, m00) if m22 > 0 else math.atan2(m10, m11)
+    else:
+        t4, t6 = math.atan2(m12, m02), math.atan2(m21, -m20)
+    return t4, t5, t6
 
 
 @kernel
