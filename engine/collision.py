@@ -22,8 +22,8 @@ say a pair might be close. This module does the same, batched over path samples:
   tested the same way. Signed point-box distance is 1-Lipschitz, so either bound is a lower bound
   of the shape-obstacle distance. A pair whose bound is ``>= exact_below`` is not queried
   exactly; the bound is reported instead.
-* Exact: in the same kernel, in closed form, capsule-capsule self pairs (every pair, every
-  sample) and capsule (or sphere) against a box (the environment's, a box part, carried boxes);
+* Exact: in the same kernel, in closed form, capsule-capsule self pairs (past their bounding
+  spheres, like every pair) and capsule (or sphere) against a box (the environment's, a box part, carried boxes);
   every other pair (a box shape, a mesh part) by coal's signed distance (GJK/EPA), with reused
   geometries, requests and transforms.
 
@@ -974,8 +974,9 @@ class _CarriedBoxes:
 
 
 class _SelfPairs:
-    """The robot against itself (eq. 19): capsule-capsule pairs in closed form (in the kernel,
-    every pair, every sample), the rest bounded by the kernel's spheres and finished by coal."""
+    """The robot against itself (eq. 19): every pair bounded by the kernel's bounding spheres;
+    below the threshold capsule-capsule pairs in closed form (in the kernel), the rest by its
+    probe spheres and finished by coal."""
 
     def __init__(self, pairs: Array, shapes: _ShapeSet) -> None:
         self.count = pairs.shape[0]

@@ -259,21 +259,24 @@ def _self_bounds(
     out: Array,
     n: int,
 ) -> None:
-    """The self pairs at sample ``n`` (row ``out[n]``): capsule-capsule distances exactly; for the others the
-    bounding spheres' bound, or the probe spheres' (eq. 13-14) where that is below ``thr``."""
+    """The self pairs at sample ``n`` (row ``out[n]``): first the bounding spheres' bound (eq.
+    13); where that is below ``thr``, capsule-capsule pairs get their exact distance and the
+    others the probe spheres' bound. A bound at or above ``thr`` is final, as for every pair
+    (most pairs of an arm lie well apart: the sphere test costs a fifth of a segment
+    distance)."""
     K = ks.size
     for q in range(pair_a.size):
         a, b = pair_a[q], pair_b[q]
-        if pair_cc[q]:
-            r0, r1, r2 = w0[a, 0] - w0[b, 0], w0[a, 1] - w0[b, 1], w0[a, 2] - w0[b, 2]
-            gap = _segments(d, a, b, r0, r1, r2, seg_len2[a], seg_len2[b])
-            out[n, q] = gap - radius[a] - radius[b]
-            continue
         g0 = w0[a, 0] + 0.5 * d[a, 0] - w0[b, 0] - 0.5 * d[b, 0]
         g1 = w0[a, 1] + 0.5 * d[a, 1] - w0[b, 1] - 0.5 * d[b, 1]
         g2 = w0[a, 2] + 0.5 * d[a, 2] - w0[b, 2] - 0.5 * d[b, 2]
         lb = math.sqrt(g0 * g0 + g1 * g1 + g2 * g2) - bs_r[a] - bs_r[b]
         if lb < thr:
+            if pair_cc[q]:
+                r0, r1, r2 = w0[a, 0] - w0[b, 0], w0[a, 1] - w0[b, 1], w0[a, 2] - w0[b, 2]
+                gap = _segments(d, a, b, r0, r1, r2, seg_len2[a], seg_len2[b])
+                out[n, q] = gap - radius[a] - radius[b]
+                continue
             lb = math.inf
             for k in range(K):
                 for j in range(K):

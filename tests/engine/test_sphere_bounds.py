@@ -120,12 +120,14 @@ def test_bounds_equal_the_former_numpy_formulas(stage: str) -> None:
     seg = segment_distance_parts(
         w0[:, a] - w0[:, b], d[:, a], d[:, b], S.seg_len2[a], S.seg_len2[b]
     ) - (S.radius[a] + S.radius[b])
+    sphere = np.linalg.norm(center[:, a] - center[:, b], axis=-1) - S.bs_r[a] - S.bs_r[b]
+    if stage == "sphere":  # every pair stops at its bounding spheres, capsule pairs too
+        np.testing.assert_allclose(self_out, sphere, rtol=0, atol=1e-12)
+        return
+    # Past the spheres: capsule pairs exact, the others their probes' bound.
     np.testing.assert_allclose(self_out[:, cc], seg[:, cc], rtol=0, atol=1e-12)
-    if stage == "sphere":
-        want = np.linalg.norm(center[:, a] - center[:, b], axis=-1) - S.bs_r[a] - S.bs_r[b]
-    else:
-        gap = np.linalg.norm(probes[:, a, :, None] - probes[:, b, None], axis=-1)
-        want = gap.reshape(len(frames), len(pairs), -1).min(axis=2) - (S.probe_r[a] + S.probe_r[b])
+    gap = np.linalg.norm(probes[:, a, :, None] - probes[:, b, None], axis=-1)
+    want = gap.reshape(len(frames), len(pairs), -1).min(axis=2) - (S.probe_r[a] + S.probe_r[b])
     np.testing.assert_allclose(self_out[:, ~cc], want[:, ~cc], rtol=0, atol=1e-12)
 
 
@@ -198,3 +200,19 @@ def test_exact_capsules_in_the_kernel_equal_coal() -> None:
                 p1 = rel[:3, :3] @ S.axis[m, 1] + rel[:3, 3]
                 want = _coal_capsule_box(p0, p1, S.radius[m], env_half[e], tight=True)
                 assert abs(env_out[n, m, e] - want) <= 1e-9
+
+
+def test_capsule_pairs_are_exact_below_the_threshold_and_bounded_above() -> None:
+    """At a finite threshold a capsule pair is its exact distance wherever that lies below the
+    threshold; elsewhere it may stop at its bounding spheres, a lower bound at or above it."""
+    S, frames, env_pose, env_half, box_pose, box_half, pairs = _scene()
+    *_, exact, cc = _run(S, frames, env_pose, env_half, box_pose, box_half, pairs, np.inf, False)
+    thr = float(np.median(exact[:, cc]))
+    *_, out, _ = _run(S, frames, env_pose, env_half, box_pose, box_half, pairs, thr, False)
+    below = exact[:, cc] < thr
+    assert below.any() and (~below).any()
+    np.testing.assert_array_equal(out[:, cc][below], exact[:, cc][below])
+    assert np.all(out[:, cc][~below] >= thr)
+    assert np.all(out[:, cc] <= exact[:, cc] + 1e-12)
+    # Some far pairs did stop at their spheres (otherwise the threshold saves nothing).
+    assert np.any(out[:, cc][~below] < exact[:, cc][~below] - 1e-9)
