@@ -180,13 +180,12 @@ def _segments(
 
 
 @kernel(inline="always")
-def _shape_box(
+def _near_shape_box(
     w0: Array,
     d: Array,
     m: int,
     ks: Array,
     probe_r: float,
-    bs_r: float,
     radius: float,
     exact: bool,
     P: Array,
@@ -198,16 +197,10 @@ def _shape_box(
     scratch: Array,
 ) -> float:
     """One (sample, shape, box) value for shape ``m`` (axis ``w0[m]``, ``d[m]``) and the box
-    ``P[n, b]``, ``H[hb]``: the bounding sphere's bound (eq. 14); below ``thr`` the probes';
-    below ``thr`` again and ``exact`` (a capsule), the capsule-box signed distance.
+    ``P[n, b]``, ``H[hb]`` whose bounding-sphere bound (eq. 14) is below ``thr``: the probes'
+    bound; below ``thr`` again and ``exact`` (a capsule), the capsule-box signed distance.
     ``scratch (4, 8)``: the segment ``p, u`` in box coordinates, the half extents, the
     breakpoints."""
-    c0 = w0[m, 0] + 0.5 * d[m, 0]
-    c1 = w0[m, 1] + 0.5 * d[m, 1]
-    c2 = w0[m, 2] + 0.5 * d[m, 2]
-    lb = _point_box(c0, c1, c2, P, n, b, H, hb) - bs_r
-    if lb >= thr:
-        return lb
     lb = math.inf
     for k in range(ks.size):
         x0 = w0[m, 0] + ks[k] * d[m, 0]
@@ -334,16 +327,27 @@ def scene_bounds(
     for n in range(N):
         _place_axes(F[n], frame, axis, w0, d)
         for m in range(M):
+            # The bounding sphere's bound first, here in the loop: most pairs end with it, and
+            # a call that takes arrays costs as much as the test (numba counts references).
+            c0 = w0[m, 0] + 0.5 * d[m, 0]
+            c1 = w0[m, 1] + 0.5 * d[m, 1]
+            c2 = w0[m, 2] + 0.5 * d[m, 2]
             for e in range(E):
-                env_out[n, m, e] = _shape_box(
-                    w0, d, m, ks, probe_r[m], bs_r[m], radius[m], env_exact[m, e],
-                    fixed, 0, e, env_half, e, thr, scratch,
-                )  # fmt: skip
+                lb = _point_box(c0, c1, c2, fixed, 0, e, env_half, e) - bs_r[m]
+                if lb < thr:
+                    lb = _near_shape_box(
+                        w0, d, m, ks, probe_r[m], radius[m], env_exact[m, e],
+                        fixed, 0, e, env_half, e, thr, scratch,
+                    )  # fmt: skip
+                env_out[n, m, e] = lb
             for b in range(box_half.shape[0]):
-                box_out[b, n, m] = _shape_box(
-                    w0, d, m, ks, probe_r[m], bs_r[m], radius[m], box_exact[m, b],
-                    box_pose, n, b, box_half, b, thr, scratch,
-                )  # fmt: skip
+                lb = _point_box(c0, c1, c2, box_pose, n, b, box_half, b) - bs_r[m]
+                if lb < thr:
+                    lb = _near_shape_box(
+                        w0, d, m, ks, probe_r[m], radius[m], box_exact[m, b],
+                        box_pose, n, b, box_half, b, thr, scratch,
+                    )  # fmt: skip
+                box_out[b, n, m] = lb
         _self_bounds(
             w0, d, ks, probe_r, bs_r, radius, seg_len2, pair_a, pair_b, pair_cc, thr, self_out, n
         )
