@@ -68,7 +68,7 @@ import numpy as np
 from engine.robots.model import Capsule
 from engine.segments import segment_distance as segment_distance
 from engine.sphere_bounds import scene_bounds
-from engine.transforms import Array, inverse
+from engine.transforms import Array, compose_all, inverse
 
 if TYPE_CHECKING:
     import coal
@@ -750,7 +750,7 @@ class _EnvironmentBoxes:
                     lb[ni, mi, ei] = distance(fns[mi][ei], rel[i])
         if E == 1:
             return lb[:, :, 0], np.zeros((N, M), dtype=np.int64)
-        return np.min(lb, axis=2), np.argmin(lb, axis=2)
+        return _nearest([lb[:, :, e] for e in range(E)])
 
     def _fill_static(
         self, lb: Array, n: Array, m: Array, e: Array, query: _CoalQuery
@@ -830,8 +830,9 @@ class _PartObstacle:
         return [_coal().ComputeDistance(g, self.part.bvh) for g in self._shapes.geoms]
 
     def box_poses(self, P: Array) -> Array:
-        """``(N, 4, 4)`` base-frame poses of the part's box at part poses ``P (N, 4, 4)``."""
-        return P @ self.part.box_pose
+        """``(N, 4, 4)`` base-frame poses of the part's box at part poses ``P (N, 4, 4)``
+        (compiled: numpy's matmul on stacks of 4 x 4 costs about 90 ns a product)."""
+        return compose_all(P, self.part.box_pose)[:, 0]
 
     def distances(
         self, batch: _Batch, out: Array, P: Array, box_w: Array, query: _CoalQuery
@@ -970,7 +971,7 @@ class _CarriedBoxes:
             return np.full((N, M), math.inf), np.full((N, M), -1, dtype=np.int64)
         for i, (box, c) in enumerate(zip(self._boxes, self.carriers)):
             box.distances(batch, out[i], C[:, c], box_w[i], query)
-        return np.min(out, axis=0), np.argmin(out, axis=0)
+        return _nearest(list(out))
 
 
 class _SelfPairs:
@@ -1020,6 +1021,20 @@ class _SelfPairs:
 # --------------------------------------------------------------------------------------------
 # Scene
 # --------------------------------------------------------------------------------------------
+
+
+def _nearest(values: list[Array]) -> tuple[Array, Array]:
+    """The smallest of a few ``(N, M)`` arrays, element by element, and the index of the first
+    that holds it: ``np.min`` and ``np.argmin`` over the stack's first axis, as one
+    comparison pass per array (numpy's reductions over a short axis cost about 20 ns an
+    element, ten times these passes). A NaN sample (NaN frames) is NaN in every array."""
+    best = values[0].copy()
+    which = np.zeros(best.shape, dtype=np.int64)
+    for k, v in enumerate(values[1:], start=1):
+        closer = v < best
+        np.copyto(best, v, where=closer)
+        np.copyto(which, k, where=closer)
+    return best, which
 
 
 def _checked_pairs(self_pairs: Array | Sequence[Sequence[int]], M: int) -> Array:
