@@ -28,8 +28,7 @@ not have the signature written against (another scipy), it falls back to
 
 from __future__ import annotations
 
-import math
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Generator, Sequence
 from dataclasses import dataclass
 from functools import cache
 from types import ModuleType
@@ -110,18 +109,54 @@ def minimize_lbfgsb(
     Raises:
         ValueError: a lower bound above its upper bound, or ``len(bounds) != len(x0)``.
     """
-    routine = compiled_routine()
-    if routine is None:
+    if compiled_routine() is None:
         return _scipy_minimize(
             fun, x0, bounds, callback, maxiter, ftol, gtol, maxcor, maxls, maxfun
         )
+    steps = lbfgsb_steps(x0, bounds, callback, maxiter, ftol, gtol, maxcor, maxls, maxfun)
+    try:
+        x = next(steps)
+        while True:
+            x = steps.send(fun(x))
+    except StopIteration as stop:
+        result: LbfgsbResult = stop.value
+        return result
+
+
+def lbfgsb_steps(
+    x0: Array,
+    bounds: Bounds,
+    callback: Callable[[Array], None] | None = None,
+    maxiter: int = 15000,
+    ftol: float = 2.2204460492503131e-09,
+    gtol: float = 1e-5,
+    maxcor: int = 10,
+    maxls: int = 20,
+    maxfun: int = 15000,
+) -> Generator[Array, tuple[float, Array], LbfgsbResult]:
+    """:func:`minimize_lbfgsb` turned inside out: yields each point where it needs F and its
+    gradient, takes ``(F, g)`` back (``send``), returns the result. The caller decides how the
+    point is evaluated, e.g. together with other minimisations' points in one batch
+    (:func:`engine.sumt.run_together`). The same points in the same order as
+    :func:`minimize_lbfgsb`; a point asked again is answered from memory, as scipy's
+    ``ScalarFunction`` does. Needs scipy's compiled routine (:func:`compiled_routine`).
+
+    Raises:
+        ValueError: a lower bound above its upper bound, or ``len(bounds) != len(x0)``.
+        RuntimeError: the compiled routine is not available.
+    """
+    routine = compiled_routine()
+    if routine is None:
+        raise RuntimeError("scipy's compiled L-BFGS-B routine is not available")
     x = np.array(x0, dtype=np.float64).ravel()
     n = len(x)
     low, high, nbd = _box(bounds, n)
     x = np.clip(x, np.where(np.isin(nbd, (1, 2)), low, -np.inf), np.where(nbd >= 2, high, np.inf))
-    memo = _LastPoint(fun)
-    f0, g0 = memo(x)  # scipy's ScalarFunction evaluates x0 when it is built
-    f, g = np.array(f0, dtype=np.float64), g0.copy()
+    # scipy's ScalarFunction evaluates x0 when it is built; its memo answers a repeated point.
+    last, calls = x.copy(), 1
+    f_last, g_last = yield last.copy()
+    g_last = np.asarray(g_last, dtype=np.float64).ravel()
+    f, g = np.array(float(f_last), dtype=np.float64), g_last.copy()
     m = maxcor
     wa = np.zeros(2 * m * n + 5 * n + 11 * m * m + 8 * m, np.float64)
     iwa = np.zeros(3 * n, np.int32)
@@ -135,41 +170,23 @@ def minimize_lbfgsb(
             ln_task,
         )  # fmt: skip
         if task[0] == FG:
-            f_now, g_now = memo(x)
-            f, g = np.array(f_now, dtype=np.float64), g_now.copy()
+            if not np.array_equal(x, last):
+                last, calls = x.copy(), calls + 1
+                f_now, g_now = yield last.copy()
+                f_last, g_last = float(f_now), np.asarray(g_now, dtype=np.float64).ravel()
+            f, g = np.array(f_last, dtype=np.float64), g_last.copy()
         elif task[0] == NEW_X:
             nit += 1
             if callback is not None:
                 callback(x.copy())
             if nit >= maxiter:
                 task[:] = STOP, STOP_ITERATIONS
-            elif memo.calls > maxfun:
+            elif calls > maxfun:
                 task[:] = STOP, STOP_EVALUATIONS
         else:
             break
-    nfev = memo.calls
-    status = 0 if task[0] == CONVERGENCE else (1 if nfev > maxfun or nit >= maxiter else 2)
-    return LbfgsbResult(x=x, fun=float(f), nit=nit, nfev=nfev, status=status)
-
-
-class _LastPoint:
-    """``fun`` with scipy's memo of the last point: asked again at the same x, it answers
-    without a new evaluation (``calls`` counts the real ones)."""
-
-    def __init__(self, fun: Objective) -> None:
-        self.fun = fun
-        self.calls = 0
-        self.x: Array | None = None
-        self.f = math.nan
-        self.g = np.zeros(0)
-
-    def __call__(self, x: Array) -> tuple[float, Array]:
-        if self.x is None or not np.array_equal(x, self.x):
-            self.x = x.copy()
-            f, g = self.fun(self.x.copy())
-            self.calls += 1
-            self.f, self.g = float(f), np.asarray(g, dtype=np.float64).ravel()
-        return self.f, self.g
+    status = 0 if task[0] == CONVERGENCE else (1 if calls > maxfun or nit >= maxiter else 2)
+    return LbfgsbResult(x=x, fun=float(f), nit=nit, nfev=calls, status=status)
 
 
 def _box(bounds: Bounds, n: int) -> tuple[Array, Array, np.ndarray]:

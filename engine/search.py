@@ -15,7 +15,13 @@ from engine.certify import Certificate, certify
 from engine.objective import evaluate
 from engine.problem import Problem
 from engine.screening import screen_branches
-from engine.sumt import BranchOutcome, ProgressCallback, branch_initial_placements, run_branch
+from engine.sumt import (
+    BranchOutcome,
+    BranchRun,
+    ProgressCallback,
+    branch_initial_placements,
+    run_together,
+)
 
 
 @dataclass
@@ -58,8 +64,9 @@ class PhaseProgress:
 
     A solve's phases take these shares of its span ``[lo, hi)``: screening every branch
     ``SCREEN_SHARE``, the refined SUMT runs ``REFINE_SHARE``, the certificate the rest; within
-    a phase each run gets an equal part and reports ``fraction`` (its stage / stages) inside
-    it. The reported fraction never goes back, so a dashboard's bar only moves forward.
+    a phase the runs report ``fraction`` (their stage / stages) inside it (runs side by side
+    share it; a reserve run after them reports in it again). The reported fraction never goes
+    back, so a dashboard's bar only moves forward.
     """
 
     SCREEN_SHARE = 0.25
@@ -243,43 +250,58 @@ def _refine(
     report: PhaseProgress,
     label: str,
 ) -> list[BranchOutcome]:
-    """The full SUMT (:func:`run_branch`) on the chosen branches, each warm-started at its
-    screened result and given an equal share of the time left; the reserve's best is run
-    when the chosen ones are spent and none of their runs met the constraints. ``incumbent``,
-    the best feasible f_m so far, lets a run stop once it cannot win. The refined outcomes,
-    with their screening counts and history prepended."""
+    """The full SUMT (:class:`BranchRun`) on the chosen branches, each warm-started at its
+    screened result: all of them side by side (:func:`run_together`: one objective call per
+    step for all), within the time left; then, while none of the runs met the constraints and
+    fewer than ``Tuning.refine_branches`` ran, the reserve's best, one at a time.
+    ``incumbent``, the best feasible f_m so far, lets a run stop once it cannot win (a run
+    that ends feasible becomes the others' incumbent). The refined outcomes, with their
+    screening counts and history prepended."""
     runs = problem.settings.tuning.refine_branches
-    width = PhaseProgress.REFINE_SHARE / runs
-    refined_any_feasible = False
-    out = []
-    for i in range(runs):
-        if not queue and reserve and not refined_any_feasible:
-            queue.append(reserve.pop(0))  # the wrist twin, when its arm's run found nothing
-        if not queue:
-            break
-        o = queue.pop(0)
-        share = (deadline - time.monotonic()) / (runs - i)
-        name = f"{label}branch {o.branch} ({problem.robot.ik.branches[o.branch]})"
-        report.phase(PhaseProgress.SCREEN_SHARE + i * width, width)
-        refined = run_branch(
+    chosen = queue[:runs]
+    report.phase(PhaseProgress.SCREEN_SHARE, PhaseProgress.REFINE_SHARE)
+    out = _refined(problem, chosen, deadline, incumbent, report, label)
+    while len(out) < runs and reserve and not any(o.penalty_free for o in out):
+        # The wrist twin, when its arm's run found nothing.
+        share = (deadline - time.monotonic()) / (runs - len(out))
+        done = [o.objective for o in out if o.penalty_free]
+        out += _refined(
+            problem, [reserve.pop(0)], time.monotonic() + share, min([incumbent, *done]),
+            report, label,
+        )  # fmt: skip
+    return out
+
+
+def _refined(
+    problem: Problem,
+    screened: list[BranchOutcome],
+    deadline: float,
+    incumbent: float,
+    report: PhaseProgress,
+    label: str,
+) -> list[BranchOutcome]:
+    """The SUMT runs from the screened outcomes, side by side, with their screening counts,
+    history and start carried over."""
+    runs = [
+        BranchRun(
             problem,
             o.branch,
             o.X,
-            time.monotonic() + share,
+            deadline,
             report,
-            name,
+            f"{label}branch {o.branch} ({problem.robot.ik.branches[o.branch]})",
             incumbent=incumbent,
             start_evaluation=o.evaluation,
         )
-        if refined.penalty_free:
-            incumbent = min(incumbent, refined.objective)
-            refined_any_feasible = True
-        refined.iterations += o.iterations
-        refined.evaluations += o.evaluations
-        refined.history = o.history + refined.history
-        refined.start = o.start
-        out.append(refined)
-    return out
+        for o in screened
+    ]
+    refined = run_together(runs) if runs else []
+    for r, o in zip(refined, screened):
+        r.iterations += o.iterations
+        r.evaluations += o.evaluations
+        r.history = o.history + r.history
+        r.start = o.start
+    return refined
 
 
 def _certify_best(

@@ -23,15 +23,16 @@ an iteration lowers F by less than ``inner_ftol`` relative (1e-6: f_m is then se
 
 from __future__ import annotations
 
+import functools
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Generator
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from engine.constraints import Clearance
-from engine.lbfgsb import minimize_lbfgsb
+from engine.lbfgsb import compiled_routine, lbfgsb_steps, minimize_lbfgsb
 from engine.objective import Evaluation, evaluate, signed_manipulability, solve_branches
 from engine.problem import Problem
 from engine.transforms import Array, inverse, matrix_to_placement
@@ -327,6 +328,64 @@ def run_branch(
     ).run()
 
 
+def run_together(runs: list[BranchRun]) -> list[BranchOutcome]:
+    """The runs' stage loops (:meth:`BranchRun.stages`) side by side, their outcomes in order.
+
+    At every step each unfinished run asks for one objective batch (a stencil of n + 1
+    points); the batches of all of them are evaluated as one call, each row on its own run's
+    branch, and handed back. A batch of a few rows costs mostly its call, not its rows (the
+    fixed cost of the objective's numpy steps): two runs' stencils in one call take about 0.7
+    of two calls. Each row's values are those of the run's own call. A run past its deadline
+    gets :class:`Deadline` instead (its interrupted stage ends as :func:`run_branch`
+    describes). When a run ends constraint-satisfying, its f_m becomes the incumbent of the
+    others (``incumbent`` of :func:`run_branch`), as if it had run first.
+    """
+    outcomes: dict[int, BranchOutcome] = {}
+    pending: dict[int, Array] = {}
+    searches = {i: run.stages() for i, run in enumerate(runs)}
+
+    def step(i: int, move: Callable[[], Array]) -> None:
+        """Run ``i`` to its next batch (``move``: start, answer or interrupt it), or its end."""
+        try:
+            pending[i] = move()
+        except StopIteration as stop:
+            pending.pop(i, None)
+            outcomes[i] = stop.value
+            if stop.value.penalty_free:
+                for other in runs:
+                    other.incumbent = min(other.incumbent, stop.value.objective)
+
+    for i, search in searches.items():
+        step(i, search.__next__)
+    while pending:
+        now = time.monotonic()
+        for i in [i for i in pending if now > runs[i].deadline]:
+            step(i, functools.partial(searches[i].throw, Deadline()))
+        if pending:
+            for i, ev in _evaluate_together(runs, pending).items():
+                step(i, functools.partial(searches[i].send, ev))
+    return [outcomes[i] for i in range(len(runs))]
+
+
+def _evaluate_together(runs: list[BranchRun], pending: dict[int, Array]) -> dict[int, Evaluation]:
+    """The evaluation of each pending batch (by run), all of one size in one call (runs of one
+    problem; each run counts its rows)."""
+    order = sorted(pending)
+    sizes = {len(pending[i]) for i in order}
+    if len(order) == 1 or len(sizes) > 1:
+        return {i: runs[i].evaluate_batch(pending[i]) for i in order}
+    size = sizes.pop()
+    first = runs[order[0]]
+    X = np.concatenate([runs[i].variables.expand(pending[i]) for i in order])
+    branches = np.repeat(np.asarray([runs[i].branch for i in order]), size)
+    ev = evaluate(first.problem, X, branches, stencil=size)
+    out = {}
+    for k, i in enumerate(order):
+        runs[i].evaluations += size
+        out[i] = ev.take(slice(k * size, (k + 1) * size))
+    return out
+
+
 class BranchRun:
     """The state of one :func:`run_branch` call and its steps.
 
@@ -384,15 +443,25 @@ class BranchRun:
         self.bounds = self._bounds()
 
     def run(self) -> BranchOutcome:
+        """The stage loop of eq. 24 (:meth:`stages`), each objective batch evaluated alone."""
+        return run_together([self])[0]
+
+    def stages(self) -> Generator[Array, Evaluation, BranchOutcome]:
         """The stage loop of eq. 24: ``beta = beta_0 beta_growth^k`` for ``k < max_stages``,
-        each stage's minimisation warm-started at the previous stage's minimiser."""
+        each stage's minimisation warm-started at the previous stage's minimiser.
+
+        A generator: it yields each objective batch it needs, ``zs (k, n)`` of the free
+        variables (a point and its forward-difference neighbours), takes their evaluation back
+        (``send``: :meth:`evaluate_batch` of them, or the same rows of a larger batch) and
+        returns the outcome. The driver (:func:`run_together`) may evaluate several runs'
+        batches as one; it throws :class:`Deadline` in at a yield past the run's deadline."""
         if len(self.variables.free) == 0:
             return self._fixed()
         for stage in range(self.tuning.max_stages):
             self.stage = stage
             self.beta = self.beta0 * self.tuning.beta_growth**stage
             try:
-                self._minimise()
+                yield from self._minimise()
             except Deadline:
                 self._keep_last_accepted()
                 return self._outcome("time limit reached", timed_out=True)
@@ -404,23 +473,30 @@ class BranchRun:
             f"penalties still {float(self.ev.penalty[0]):.3g} after {self.tuning.max_stages} stages"
         )
 
-    def _batch(self, zs: Array) -> tuple[Array, Evaluation]:
-        """F / f_m0 at the points ``zs (k, n)`` of the free variables (at the stage's beta) and
-        their evaluation, as one stencil batch; :class:`Deadline` past the deadline."""
-        if time.monotonic() > self.deadline:
-            raise Deadline
-        ev = evaluate(self.problem, self.variables.expand(zs), self.branch, stencil=len(zs))
+    def evaluate_batch(self, zs: Array) -> Evaluation:
+        """The evaluation of the batch ``zs (k, n)`` (one stencil), counted."""
         self.evaluations += len(zs)
-        return ev.total(self.beta) / self.f_m0, ev
+        return evaluate(self.problem, self.variables.expand(zs), self.branch, stencil=len(zs))
 
-    def _fun(self, zc: Array) -> tuple[float, Array]:
-        """F / f_m0 at ``zc`` and its forward-difference gradient (one batch of n + 1 points)."""
-        zs = np.concatenate([zc[None], zc + self.steps])
-        F, ev = self._batch(zs)
+    def _stencil(self, zc: Array) -> Array:
+        """``zc`` and its forward-difference neighbours: one batch of n + 1 points."""
+        return np.concatenate([zc[None], zc + self.steps])
+
+    def _gradient(self, zc: Array, ev: Evaluation) -> tuple[float, Array]:
+        """F / f_m0 at ``zc`` (at the stage's beta) and its forward-difference gradient, from
+        the evaluation of ``zc``'s :meth:`_stencil`; the base point is remembered."""
+        F = ev.total(self.beta) / self.f_m0
         key = zc.tobytes()
         self.cache[key] = (float(F[0] * self.f_m0), float(ev.f_m[0]), float(ev.penalty[0]))
         self.base[key] = ev
         return float(F[0]), (F[1:] - F[0]) / self.h
+
+    def _fun(self, zc: Array) -> tuple[float, Array]:
+        """F / f_m0 at ``zc`` and its gradient, evaluated here (:class:`Deadline` past the
+        deadline): the objective of :meth:`_minimise`'s scipy fallback."""
+        if time.monotonic() > self.deadline:
+            raise Deadline
+        return self._gradient(zc, self.evaluate_batch(self._stencil(zc)))
 
     def _accepted(self, xk: Array) -> None:
         """L-BFGS-B accepted ``xk``: count it, record it, report progress."""
@@ -454,20 +530,30 @@ class BranchRun:
             for a, b in zip(self.variables.lower[free], self.variables.upper[free])
         ]
 
-    def _minimise(self) -> None:
+    def _minimise(self) -> Generator[Array, Evaluation, None]:
         """The stage's inner minimisation of F at ``beta``: L-BFGS-B from ``z``, which moves to
         its minimiser (``inner_ftol`` relative decrease or ``inner_gtol`` projected gradient,
-        ``inner_iterations`` at most: :class:`engine.tuning.Tuning`)."""
-        res = minimize_lbfgsb(
-            self._fun,
-            self.z,
-            self.bounds,
-            callback=self._accepted,
-            maxiter=self.tuning.inner_iterations,
-            ftol=self.tuning.inner_ftol,
-            gtol=self.tuning.inner_gtol,
+        ``inner_iterations`` at most: :class:`engine.tuning.Tuning`). Yields each point's
+        stencil (see :meth:`stages`); where scipy's compiled routine is missing, scipy's
+        ``minimize`` runs instead and the points are evaluated here."""
+        callback = self._accepted
+        maxiter, ftol, gtol = (
+            self.tuning.inner_iterations,
+            self.tuning.inner_ftol,
+            self.tuning.inner_gtol,
         )
-        self.z = np.asarray(res.x)
+        if compiled_routine() is None:
+            res = minimize_lbfgsb(self._fun, self.z, self.bounds, callback, maxiter, ftol, gtol)
+            self.z = np.asarray(res.x)
+            return
+        search = lbfgsb_steps(self.z, self.bounds, callback, maxiter, ftol, gtol)
+        try:
+            zc = next(search)
+            while True:
+                ev = yield self._stencil(zc)
+                zc = search.send(self._gradient(zc, ev))
+        except StopIteration as stop:
+            self.z = np.asarray(stop.value.x)
 
     def _evaluation_at(self, z: Array) -> Evaluation:
         """The evaluation at ``z``: the stage's stencil base row where L-BFGS-B evaluated it,

@@ -192,3 +192,43 @@ def test_refine_skips_wrist_twins_and_hopeless_branches() -> None:
     alone = [_screened(4, 32.0), _screened(0, 33.0), _screened(2, 1945.0), _screened(6, 2004.0)]
     chosen, reserve = _refine_choice(alone, 2, twin, drop)
     assert (branches(chosen), branches(reserve)) == ([4], [0])
+
+
+def test_the_reserve_runs_only_when_the_chosen_runs_found_nothing(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """_refine runs the chosen branches side by side; the reserve's best (the wrist twin) runs
+    after them, alone, only when fewer than refine_branches ran and none met the
+    constraints, with the rest of the time and the best feasible f_m as its incumbent."""
+    from engine import search
+
+    problem = _problem("examples/paper_box_seam.json")
+    calls: list[tuple[list[int], float]] = []
+    feasible = {4: False, 0: True}
+
+    def refined(problem, screened, deadline, incumbent, report, label):  # type: ignore[no-untyped-def]
+        calls.append(([o.branch for o in screened], incumbent))
+        return [
+            BranchOutcome(o.branch, o.X, o.evaluation, 1.0, 1, 3, 30, feasible[o.branch])
+            for o in screened
+        ]
+
+    monkeypatch.setattr(search, "_refined", refined)
+    report = search.PhaseProgress(None)
+    deadline = time.monotonic() + 60.0
+    out = search._refine(
+        problem, [_screened(4, 32.0)], [_screened(0, 33.0)], deadline, 50.0, report, ""
+    )
+    assert [o.branch for o in out] == [4, 0] and calls == [([4], 50.0), ([0], 50.0)]
+    # The chosen run met the constraints: the twin stays in reserve.
+    calls.clear()
+    feasible[4] = True
+    out = search._refine(
+        problem, [_screened(4, 32.0)], [_screened(0, 33.0)], deadline, 50.0, report, ""
+    )
+    assert [o.branch for o in out] == [4] and calls == [([4], 50.0)]
+    # Two chosen branches run together, in one call; the reserve is not needed.
+    calls.clear()
+    two = [_screened(4, 32.0), _screened(0, 33.0)]
+    out = search._refine(problem, two, [_screened(5, 34.0)], deadline, 50.0, report, "")
+    assert calls == [([4, 0], 50.0)]
