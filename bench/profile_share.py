@@ -16,7 +16,8 @@ for that frame):
   ``collision: coal`` (inside ``_CoalQuery.distance``: coal's queries) and
   ``collision: prefilter/glue`` (the rest);
 * IK: ``engine/kinematics`` and ``engine/robots``;
-* L-BFGS-B: ``scipy/optimize`` (the optimiser's own work between objective calls);
+* L-BFGS-B: ``scipy/optimize`` and ``engine/lbfgsb.py``, our driver of its compiled routine
+  (the optimiser's own work between objective calls);
 * screening: ``engine/screening.py``;
 * objective glue: the objective, the constraints and the placement/path arithmetic they use
   (``engine/objective.py``, ``engine/constraints``, ``joint_space``, ``problem``, ``path``,
@@ -128,7 +129,7 @@ def stage_of(stack: list[tuple[str, str]]) -> str:
         path = _engine_path(file)
         if path is None or path in _HELPERS:
             continue
-        if path.startswith("scipy/optimize/"):
+        if path.startswith("scipy/optimize/") or path == "engine/lbfgsb.py":
             return "L-BFGS-B"
         if path.startswith(_COLLISION):
             inside = any(
