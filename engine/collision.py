@@ -23,8 +23,8 @@ say a pair might be close. This module does the same, batched over path samples:
   of the shape-obstacle distance. A pair whose bound is ``>= exact_below`` is not queried
   exactly; the bound is reported instead.
 * Exact: in the same kernel, in closed form, capsule-capsule self pairs (past their bounding
-  spheres, like every pair) and capsule (or sphere) against a box (the environment's, a box part, carried boxes);
-  every other pair (a box shape, a mesh part) by coal's signed distance (GJK/EPA), with reused
+  spheres, like every pair) and capsule (or sphere) against a box (the environment's, a box
+  part, carried boxes); every other pair (a box shape, a mesh part) by coal's signed distance (GJK/EPA), with reused
   geometries, requests and transforms.
 
 Sign convention everywhere: positive = clearance (metres), negative = penetration. For convex

@@ -264,11 +264,9 @@ def _refine(
     while len(out) < runs and reserve and not any(o.penalty_free for o in out):
         # The wrist twin, when its arm's run found nothing.
         share = (deadline - time.monotonic()) / (runs - len(out))
-        done = [o.objective for o in out if o.penalty_free]
         out += _refined(
-            problem, [reserve.pop(0)], time.monotonic() + share, min([incumbent, *done]),
-            report, label,
-        )  # fmt: skip
+            problem, [reserve.pop(0)], time.monotonic() + share, incumbent, report, label
+        )
     return out
 
 

@@ -479,12 +479,12 @@ def _opw_solve(
         _, s_base, c_base = sin_cos_atan2(reach_x, dz)
         s_base *= sgn_x
         e_sin2 = e * math.sqrt((1.0 - cos2) * (1.0 + cos2))
-        s2, c2_ = s_base * cos2 + c_base * e_sin2, c_base * cos2 - s_base * e_sin2
-        t2 = math.atan2(s2, c2_)
+        s_t2, c_t2 = s_base * cos2 + c_base * e_sin2, c_base * cos2 - s_base * e_sin2
+        t2 = math.atan2(s_t2, c_t2)
         t3 = -e * math.acos(cos3) - phi
         # theta2 + theta3 = theta2 + g - phi with g = theta3 + phi: sin g = -e sqrt(1 - cos3^2).
         s_g = -e * math.sqrt((1.0 - cos3) * (1.0 + cos3))
-        s2g, c2g = s2 * cos3 + c2_ * s_g, c2_ * cos3 - s2 * s_g
+        s2g, c2g = s_t2 * cos3 + c_t2 * s_g, c_t2 * cos3 - s_t2 * s_g
         s23, c23 = s2g * c_phi - c2g * s_phi, c2g * c_phi + s2g * s_phi
         t4, t5, t6 = _opw_wrist(T, i, s1, co1, s23, c23)
         if flip:
