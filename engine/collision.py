@@ -1173,6 +1173,35 @@ class CollisionScene:
             ValueError: frames of the wrong shape, a shape's frame index out of range, a part
                 without poses, or carried boxes without (enough) carrier poses.
         """
+        return self._table(*self._distance_columns(frames, part_poses, exact_below, carrier_poses))
+
+    def distance_columns(
+        self,
+        frames: Array,
+        part_poses: Array | None = None,
+        exact_below: float | None = None,
+        carrier_poses: Array | None = None,
+    ) -> tuple[list[Array], float]:
+        """The table's distances as they come, before :meth:`distances` caps them at
+        ``cutoff``: its columns ``(N, k)`` in its order (part, environment, self pairs, then
+        carried where the scene carries boxes), and the cap (inf: none). For a caller that only
+        sums or takes the minimum of them (the clearance penalty), without the table's names,
+        indices and per-sample minimum. Arguments and errors as :meth:`distances`."""
+        part, env, _, selfd, (car, _), _ = self._distance_columns(
+            frames, part_poses, exact_below, carrier_poses
+        )
+        columns = [part, env, selfd] + ([car] if self._carried.count else [])
+        return columns, self.cutoff
+
+    def _distance_columns(
+        self,
+        frames: Array,
+        part_poses: Array | None,
+        exact_below: float | None,
+        carrier_poses: Array | None,
+    ) -> tuple[Array, Array, Array, Array, tuple[Array, Array], float]:
+        """:meth:`_table`'s arguments: the part, environment (with the nearest box's index),
+        self and carried distances, uncapped, and the threshold."""
         F = _checked_frames(frames)
         N, M = F.shape[0], self._shapes.count
         thr = min(math.inf if exact_below is None else float(exact_below), self.cutoff)
@@ -1191,7 +1220,7 @@ class CollisionScene:
             )
         else:
             carried = self._no_carried(N, M)
-        return self._table(part, env, env_idx, selfd, carried, thr)
+        return part, env, env_idx, selfd, carried, thr
 
     def _placed_boxes(
         self, N: int, M: int, part_poses: Array | None, carrier_poses: Array | None
