@@ -22,7 +22,14 @@ import numpy as np
 from engine.path import PathSamples
 from engine.positioners.down_hand import branch_count, down_hand_angles, gravity_deviation
 from engine.positioners.model import PositionerModel
-from engine.transforms import Array, Index, axis_angle_to_matrix, compose_all, compose_rows
+from engine.transforms import (
+    Array,
+    Index,
+    axis_angle_to_matrix,
+    compose_all,
+    compose_rows,
+    inverse,
+)
 
 
 @dataclass(frozen=True)
@@ -152,13 +159,35 @@ class Coordination:
         theta = (1.0 - r) * table[:, seg] + r * table[:, np.minimum(seg + 1, last)]
         return theta, None
 
+    def _shared_angles(self, base: Array) -> bool:
+        """Whether one row's angles are every row's: down-hand angles depend on a base only
+        through gravity in its frame (eq. 25-28), so bases whose ``R^T g`` agree to the bit
+        get the same angles to the bit (the user's fixed angles are shared as they are; free
+        ones are each row's own)."""
+        if len(base) < 2:
+            return False
+        if not self.down_hand:
+            return not self.free
+        v = np.einsum("bji,j->bi", base[:, :3, :3], self.gravity / np.linalg.norm(self.gravity))
+        bits = np.ascontiguousarray(v).view(np.int64)
+        return bool(np.all(bits == bits[0]))
+
     def carry(self, base: Array, samples: PathSamples, extra: Array | None = None) -> Carried:
         """Where the positioner on bases ``base (B, 4, 4)`` puts the part along ``samples``
         (``extra``: the placements' added variables, free mode). The positioner's frames are
         computed once: its carriers and its faceplate (the last of them) come from them."""
         u = self.approach(samples)
-        theta, deviation = self._angles(base, samples, u, extra)
-        placed = compose_rows(base, self.positioner.frames(theta))  # base, links, faceplate
+        if self._shared_angles(base):
+            # Every base sees gravity alike (a base that only turns about it): one row's
+            # angles hold for all, and its positioner frames are placed on every base.
+            theta, deviation = self._angles(base[:1], samples, u, extra)
+            own = self.positioner.frames(theta[0])  # (S, n + 2, 4, 4)
+            placed = compose_all(base, own.reshape(-1, 4, 4)).reshape((len(base),) + own.shape)
+            theta = theta.repeat(len(base), axis=0)
+            deviation = None if deviation is None else deviation.repeat(len(base), axis=0)
+        else:
+            theta, deviation = self._angles(base, samples, u, extra)
+            placed = compose_rows(base, self.positioner.frames(theta))  # base, links, faceplate
         plate = placed[..., -1, :, :]  # [table_base][faceplate(theta)], (B, S, 4, 4)
         if deviation is None:  # angle between R_base R_faceplate(theta) u and gravity
             deviation = gravity_deviation(plate, u, self.gravity)
@@ -169,7 +198,7 @@ class Coordination:
         """``(N, 4, 4)`` the positioner bases that put the part at ``part (N, 4, 4)`` with the
         angles ``theta (n,)``: eq. 29 solved for [table_base]."""
         carried = self.positioner.faceplate(theta) @ self.fixture
-        return part @ np.linalg.inv(carried)
+        return compose_all(part, inverse(carried)[None]).reshape(np.shape(part))
 
     def start_angles(self) -> Array:
         """``(n,)`` the angles the initial location assumes at the middle of the path: the user's

@@ -35,7 +35,7 @@ from engine.constraints import Clearance
 from engine.lbfgsb import compiled_routine, lbfgsb_steps, minimize_lbfgsb
 from engine.objective import Evaluation, evaluate, signed_manipulability, solve_branches
 from engine.problem import Problem
-from engine.transforms import Array, inverse, matrix_to_placement
+from engine.transforms import Array, compose_all, inverse, matrix_to_placement
 
 ProgressCallback = Callable[[str, float, int, float | None], None]
 """progress(stage, fraction, iteration, best_objective): stage is a short human label."""
@@ -238,42 +238,39 @@ def _candidates(
     paper = np.array(paper_initial_joints(problem))
     lo = np.maximum(robot.lower, -np.pi)
     hi = np.minimum(robot.upper, np.pi)
-    q_all = np.concatenate(
-        [
-            np.concatenate(
-                [
-                    paper,
-                    np.random.default_rng(problem.settings.seed + 7919 * b).uniform(
-                        lo, hi, size=(samples, robot.n_joints)
-                    ),
-                ]
-            )
-            for b in branches
-        ]
-    )
+    rng = np.random.default_rng
+    drawn = [  # uniform(lo, hi) to the bit, without its broadcasting of the bounds
+        lo + (hi - lo) * rng(problem.settings.seed + 7919 * b).random((samples, robot.n_joints))
+        for b in branches
+    ]
+    q_all = np.concatenate([part for d in drawn for part in (paper, d)])
     per = len(paper) + samples
     T = robot.chain.forward(q_all)
     coordination = problem.coordination
     if coordination is not None:  # sec. 8.1: the torch's approach axis along gravity
-        T = coordination.align_torch(T @ problem.tcp) @ problem.tcp_inverse
+        torch = coordination.align_torch(compose_all(T, problem.tcp[None]).reshape(-1, 4, 4))
+        T = compose_all(torch, problem.tcp_inverse[None]).reshape(-1, 4, 4)
     which = np.repeat(np.asarray(branches), per)
     q_b, _ = solve_branches(problem, T[:, None], which)
     q_b = q_b[:, 0]
     point = problem.frames[len(problem.frames) // 2]
     # [part] = [robot][tool][point(mid)]^-1, eq. 1 solved for the part; with a positioner
     # eq. 29 then gives its base, at the angles the start assumes mid-path.
-    placed = T @ problem.tcp @ inverse(point)
+    placed = compose_all(compose_all(T, problem.tcp[None]), inverse(point)[None]).reshape(-1, 4, 4)
     if coordination is not None:
         placed = coordination.base_for(placed, coordination.start_angles())
     X_all = problem.variables.clip(problem.full_placements(matrix_to_placement(placed)))
+    found = np.all(np.isfinite(q_b), axis=-1)
+    measure = np.full(len(q_b), np.nan)
+    measure[found] = np.abs(signed_manipulability(problem, q_b[found]))  # one call for all
     out = []
     for i in range(len(branches)):
         rows = slice(i * per, (i + 1) * per)
-        q, X = q_b[rows], X_all[rows]
-        ok = np.all(np.isfinite(q), axis=-1)
+        ok = found[rows]
         if not np.any(ok):  # the branch is empty for every candidate: start from the raw samples
-            q, ok = q_all[rows], np.ones(per, bool)
-        out.append((X[ok], np.abs(signed_manipulability(problem, q[ok]))))
+            out.append((X_all[rows], np.abs(signed_manipulability(problem, q_all[rows]))))
+        else:
+            out.append((X_all[rows][ok], measure[rows][ok]))
     return out
 
 

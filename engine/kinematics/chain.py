@@ -73,8 +73,17 @@ class SerialChain:
         return cached
 
     def forward(self, q: Array) -> Array:
-        """Pose of ``tool0`` in the base frame, ``(..., 4, 4)``."""
-        return self.frames(q)[..., -1, :, :]
+        """Pose of ``tool0`` in the base frame, ``(..., 4, 4)``: the last of :meth:`frames`,
+        by the same products, without storing the links' frames (a start's thousands of
+        candidate poses need only the flange's)."""
+        q = np.asarray(q, dtype=float)
+        n = self.n_joints
+        lead = q.shape[:-1]
+        A, B, C = self._rodrigues_terms()
+        flat = np.ascontiguousarray(q.reshape(-1, n))
+        out = np.empty((flat.shape[0], 4, 4))
+        _flange(flat, A, B, C, np.array(self.flange, dtype=float), out)
+        return out.reshape(lead + (4, 4))
 
     def jacobian(self, q: Array, frames: Array | None = None) -> Array:
         """Geometric Jacobian of ``tool0`` in the base frame, ``(..., 6, n)`` (eq. 9).
@@ -120,6 +129,24 @@ def _frames(
         for i in range(n + 2):
             out[m, i, 3, 0] = out[m, i, 3, 1] = out[m, i, 3, 2] = 0.0
             out[m, i, 3, 3] = 1.0
+
+
+@kernel
+def _flange(
+    q: Array, A: Array, B: Array, C: Array, flange: Array, out: Array
+) -> None:  # pragma: no cover - compiled; tested through forward
+    """:meth:`SerialChain.forward` of ``q (M, n)`` into ``out (M, 4, 4)``: :func:`link_frames`
+    per sample into one scratch chain, its tool0 copied out."""
+    M, n = q.shape
+    joint = np.empty((3, 4))
+    F = np.empty((n + 2, 3, 4))
+    for m in range(M):
+        link_frames(q[m], A, B, C, flange, F, joint)
+        for r in range(3):
+            for c in range(4):
+                out[m, r, c] = F[n + 1, r, c]
+        out[m, 3, 0] = out[m, 3, 1] = out[m, 3, 2] = 0.0
+        out[m, 3, 3] = 1.0
 
 
 @kernel
