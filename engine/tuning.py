@@ -44,7 +44,8 @@ class Tuning:
         prescreen_segments: the first ranking round evaluates every candidate on at most this
             many chords of the path, without collision.
         prescreen_keep: the best candidates of each branch in that round that go on to the
-            full (coarse) path.
+            full (coarse) path (24: on the bench jobs, seeds 0-9, 16 give the same answers to
+            1e-8 and 12 lose the best basin on two jobs).
         initial_shortlist: candidates re-ranked with collision checking, of those ranked
             without it.
 
@@ -98,7 +99,7 @@ class Tuning:
     max_violations: int = 50
     initial_samples: int = 384
     prescreen_segments: int = 2
-    prescreen_keep: int = 48
+    prescreen_keep: int = 24
     initial_shortlist: int = 8
     fd_step: float = 1e-6
     beta_growth: float = 10.0

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import time
+from dataclasses import replace
 from itertools import pairwise
 from pathlib import Path
 
@@ -126,7 +127,10 @@ def test_screening_ends_when_no_more_branches_run_than_are_continued(bounded: Pr
 
 
 def test_starts_skip_only_the_collision_round_of_branches_screening_drops(bounded: Problem) -> None:
-    coarse = bounded.coarse(8)
+    # 48 candidates per branch into the collision round (the default keeps 24, where this
+    # cell's skipped branches happen to keep the start the full ranking gives them).
+    tuning = replace(bounded.settings.tuning, prescreen_keep=48)
+    coarse = replace(bounded, settings=replace(bounded.settings, tuning=tuning)).coarse(8)
     branches = tuple(range(8))
     full = branch_initial_placements(coarse, branches, count=1)
     pruned = branch_initial_placements(coarse, branches, count=1, drop=(10.0, 2))
