@@ -198,6 +198,30 @@ def _manipulability_kernel(
         out[b] = f_m
 
 
+def trajectories(
+    problem: Problem,
+    X: Array,
+    branch: Branches,
+    samples: PathSamples | None = None,
+    stencil: int = 1,
+    exact: bool = False,
+) -> Trajectories:
+    """What the constraints of :func:`evaluate` see of placements ``X (B, 6)`` (same
+    arguments): the part's pose at every sample (eq. 2, or eq. 29 with a positioner) and the
+    joint trajectories on the branches (eq. 4-8)."""
+    s = problem.samples if samples is None else samples
+    X = np.atleast_2d(np.asarray(X, dtype=float))
+    P = problem.part_poses(X)
+    carried = problem.carry(X, P, s)
+    part = P if carried is None else carried.part
+    q, reachable, residual = joint_trajectory(problem, X, branch, s, part)
+    if carried is None:
+        part = np.broadcast_to(P[:, None], (len(X), len(s), 4, 4))
+    return Trajectories(
+        problem, X, s, part, q, reachable, residual, stencil=stencil, exact=exact, carried=carried
+    )
+
+
 def evaluate(
     problem: Problem,
     X: Array,
@@ -224,25 +248,14 @@ def evaluate(
         exact: compute every collision distance exactly; by default distances far beyond the
             safe distance may be lower bounds (the penalty is 0 there either way).
     """
-    s = problem.samples if samples is None else samples
-    robot = problem.robot
-    X = np.atleast_2d(np.asarray(X, dtype=float))
-    P = problem.part_poses(X)
-    carried = problem.carry(X, P, s)
-    part = P if carried is None else carried.part
-    q, reachable, residual = joint_trajectory(problem, X, branch, s, part)
-    if carried is None:
-        part = np.broadcast_to(P[:, None], (len(X), len(s), 4, 4))
-    t = Trajectories(
-        problem, X, s, part, q, reachable, residual, stencil=stencil, exact=exact, carried=carried
-    )
+    t = trajectories(problem, X, branch, samples, stencil, exact)
     # With a closed-form det J, frames are computed only where a constraint needs them.
     det_j = signed_manipulability(
-        problem, q, None if robot.det_jacobian is not None else t.frames()
+        problem, t.q, None if problem.robot.det_jacobian is not None else t.frames()
     )
     penalties: dict[str, Array] = {}
     per_sample: dict[str, Array] = {}
-    feasible = np.ones(len(X), dtype=bool)
+    feasible = np.ones(t.batch, dtype=bool)
     for c in problem.constraints:
         term = c.penalty(t)
         if term is None:
@@ -253,9 +266,9 @@ def evaluate(
         feasible &= term.holds
         per_sample.update(term.per_sample)
     return Evaluation(
-        q=q,
-        reachable=reachable,
-        residual=residual,
+        q=t.q,
+        reachable=t.reachable,
+        residual=t.residual,
         det_j=det_j,
         f_m=_manipulability(t, det_j),
         penalties=penalties,

@@ -12,7 +12,7 @@ import pytest
 from engine.boundary import build_problem
 from engine.constraints import Clearance, Trajectories
 from engine.constraints.clearance import pairwise_sum
-from engine.objective import joint_trajectory
+from engine.objective import trajectories
 from engine.problem import Problem
 from engine.sumt import branch_initial_placements
 from schemas.job import parse_job
@@ -25,17 +25,10 @@ def _problem(path: str) -> Problem:
 
 
 def _trajectories(
-    problem: Problem, X: np.ndarray, branch: np.ndarray, **kw: object
+    problem: Problem, X: np.ndarray, branch: np.ndarray, stencil: int = 1, exact: bool = False
 ) -> Trajectories:
     """What :func:`engine.objective.evaluate` hands the constraints."""
-    s = problem.samples
-    P = problem.part_poses(X)
-    carried = problem.carry(X, P, s)
-    part = P if carried is None else carried.part
-    q, reachable, residual = joint_trajectory(problem, X, branch, s, part)
-    if carried is None:
-        part = np.broadcast_to(P[:, None], (len(X), len(s), 4, 4))
-    return Trajectories(problem, X, s, part, q, reachable, residual, carried=carried, **kw)  # type: ignore[arg-type]
+    return trajectories(problem, X, branch, stencil=stencil, exact=exact)
 
 
 def _numpy_penalty(c: Clearance, t: Trajectories) -> tuple[np.ndarray, np.ndarray]:
