@@ -109,6 +109,17 @@ class PathSamples:
     def __len__(self) -> int:
         return int(self.r.shape[0])
 
+    def flange_poses(self, tcp_inverse: Array) -> Array:
+        """``(S, 4, 4)`` [point(k)][D(r)][tool]^-1, the flange's pose in part coordinates at
+        every sample (eq. 4 without the part), for the tool ``tcp_inverse`` = [tool]^-1.
+        Kept per tool: the optimiser asks for it at every evaluation of the same samples."""
+        key = tcp_inverse.tobytes()
+        cache: dict[bytes, Array] = self.__dict__.setdefault("_flange_poses", {})
+        found = cache.get(key)
+        if found is None:
+            found = cache[key] = self.poses @ tcp_inverse
+        return found
+
 
 def _drives(frames: Array) -> tuple[Array, Array, Array]:
     """Every segment's drive transform (eq. 6) at once: ``dp (K-1, 3)``, ``axis (K-1, 3)`` and

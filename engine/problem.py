@@ -144,9 +144,10 @@ class Problem:
             placed = self.part_poses(X)
             carried = self.carry(X, placed, s)
             part_poses = placed if carried is None else carried.part
+        flange = s.flange_poses(self.tcp_inverse)
         if part_poses.ndim == 4:
-            return compose_along(part_poses, s.poses @ self.tcp_inverse)
-        return compose_all(part_poses, s.poses @ self.tcp_inverse)
+            return compose_along(part_poses, flange)
+        return compose_all(part_poses, flange)
 
     def coarse(self, max_segments: int) -> Problem:
         """The same problem sampled on at most ``max_segments`` chords of the path.

@@ -92,3 +92,14 @@ def test_fine_sample_count_is_infinite_for_a_zero_step() -> None:
     frames = _random_path(np.random.default_rng(3), 4)
     assert fine_sample_count(frames, 0.0, 0.01) == np.inf
     assert fine_sample_count(frames, 1e-3, np.inf) > fine_sample_count(frames, 1e-2, np.inf)
+
+
+def test_flange_poses_are_kept_per_tool() -> None:
+    s = quadrature_samples(_random_path(np.random.default_rng(4), 6), 3)
+    torch = homogeneous(axis_angle_to_matrix(np.array([1.0, 0.0, 0.0]), 0.3), [0.0, 0.02, 0.25])
+    first = s.flange_poses(inverse(torch))
+    np.testing.assert_array_equal(first, s.poses @ inverse(torch))
+    assert s.flange_poses(inverse(torch)) is first  # the same tool: computed once
+    other = s.flange_poses(inverse(np.eye(4)))
+    np.testing.assert_array_equal(other, s.poses)
+    assert s.flange_poses(inverse(torch)) is first
