@@ -47,6 +47,8 @@ from collections.abc import Callable
 from types import FrameType
 from typing import TYPE_CHECKING, Any, Self
 
+from sqlalchemy.exc import OperationalError
+
 from engine.errors import InvalidJob
 from service.custom_robots import resolve_custom_robot
 from service.outage import OutageLog
@@ -54,7 +56,7 @@ from service.parent_watch import follow_parent
 from service.problem_details import problem_document
 from service.replays import draw_replay
 from service.settings import Settings
-from service.store.records import Claim, LeaseAnswer, Progress
+from service.store.records import Claim, LeaseAnswer, Progress, StoredReplay
 from service.store.store import Store
 
 if TYPE_CHECKING:  # the job models: for type checks only, the supervisor imports this module
@@ -76,6 +78,9 @@ DEFAULT_DRAIN_S = 10.0
 PARENT_GONE_GRACE_S = 10.0
 #: Longest exception message kept in a solver-error problem.
 MAX_DETAIL_CHARS = 2000
+#: Attempts at storing a solved job's result while the database does not answer (a dropped
+#: connection rolls the write back whole), 0.2 s apart and doubling: about 6 s in all.
+FINISH_ATTEMPTS = 6
 
 #: What a worker imports before its first claim (see :func:`warm_up`).
 WARM_UP_MODULES = (
@@ -444,8 +449,8 @@ class Worker:
                     raise ClaimLost(job_id)
                 replay = draw_replay(job, result, resolver, job_id)
                 run.flush()
-                stored = self.store.finish(
-                    claim.token, result.model_dump(mode="json"), bool(result.feasible), replay
+                stored = self._finish(
+                    claim, result.model_dump(mode="json"), bool(result.feasible), replay
                 )
                 outcome = "succeeded" if stored else "lost"
             except Cancelled:
@@ -463,6 +468,23 @@ class Worker:
                 outcome = "failed" if stored else "lost"
         log.info("job %s: %s after %.2f s", job_id, outcome, time.monotonic() - t0)
         return outcome
+
+    def _finish(
+        self, claim: Claim, result: dict[str, Any], feasible: bool, replay: StoredReplay | None
+    ) -> bool:
+        """:meth:`Store.finish`, again while the database does not answer: a solved job is not
+        failed for a connection cut at its last write (the write is one transaction, rolled
+        back whole). After :data:`FINISH_ATTEMPTS` the error goes to the caller."""
+        for attempt in range(FINISH_ATTEMPTS - 1):
+            try:
+                stored = self.store.finish(claim.token, result, feasible, replay)
+            except OperationalError as exc:
+                self.outage.failed(exc, f"result of job {claim.job.id}")
+                time.sleep(0.2 * 2**attempt)
+                continue
+            self.outage.succeeded()
+            return stored
+        return self.store.finish(claim.token, result, feasible, replay)  # its error is raised
 
 
 # ------------------------------------------------------------------------------ the process

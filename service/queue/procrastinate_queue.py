@@ -15,7 +15,9 @@ What procrastinate does not do, this module adds:
   machine died, or it was ``kill -9``'d with its supervisor) is retried
   (``get_stalled_jobs`` + ``retry_job``); and a stored job that is queued, or running with a
   lease that ran out, but has no procrastinate job to run it (the API died between the store's
-  commit and the defer, or the defer failed on a database hiccup) is deferred again. Several
+  commit and the defer, or the defer failed on a database hiccup) is deferred again; and a
+  procrastinate job still running for a stored job that ended ``queue_stalled_after_s`` ago
+  (its worker lost the connection after the store's write) is finished. Several
   workers may sweep at once: a retry of a job another sweep retried first fails and is
   ignored, and a second defer of one job is refused by its queueing lock.
 - **Hand-back**: a worker process that dies under its supervisor has its job retried at once
@@ -33,6 +35,7 @@ from typing import TYPE_CHECKING, Any
 
 import procrastinate
 from procrastinate import exceptions as queue_errors
+from procrastinate.jobs import Status
 from procrastinate.retry import BaseRetryStrategy, RetryDecision, RetryStrategy
 from sqlalchemy.engine import make_url
 
@@ -68,6 +71,17 @@ SELECT j.id FROM jobs j
        SELECT 1 FROM procrastinate_jobs q
         WHERE q.queueing_lock = j.id AND q.status IN ('todo', 'doing'))
  ORDER BY j.created_at
+ LIMIT 1000
+"""
+
+#: Queue jobs still running for a stored job that ended a while ago: the worker wrote the job's
+#: end to the store, then lost its connection before procrastinate recorded its own end.
+ENDED_SQL = """
+SELECT q.id, j.status FROM procrastinate_jobs q JOIN jobs j ON q.queueing_lock = j.id
+ WHERE q.status = 'doing' AND q.queue_name = %(queue)s
+   AND j.status IN ('succeeded', 'failed', 'cancelled')
+   AND j.updated_at < now() - make_interval(secs => %(ended_after_s)s)
+ ORDER BY q.id
  LIMIT 1000
 """
 
@@ -233,9 +247,11 @@ def defer_job(app: procrastinate.App, job_id: str) -> int | None:
         return None
 
 
-async def recover(app: procrastinate.App, settings: Settings) -> tuple[int, int]:
-    """One recovery sweep (see the module docstring): (stalled jobs retried, orphans queued)."""
+async def recover(app: procrastinate.App, settings: Settings) -> tuple[int, int, int]:
+    """One recovery sweep (see the module docstring): (stalled jobs retried, orphans queued,
+    queue jobs of ended jobs finished)."""
     manager = app.job_manager
+    finished = await _finish_ended(app, settings)
     retried = 0
     stalled = await manager.get_stalled_jobs(
         queue=QUEUE_NAME,
@@ -265,7 +281,33 @@ async def recover(app: procrastinate.App, settings: Settings) -> tuple[int, int]
             log.warning("job %s: stored but not in the queue; queued again", row["id"])
         except queue_errors.AlreadyEnqueued:
             continue
-    return retried, queued
+    return retried, queued, finished
+
+
+async def _finish_ended(app: procrastinate.App, settings: Settings) -> int:
+    """Delete the queue jobs left running for stored jobs that ended (:data:`ENDED_SQL`) more
+    than ``queue_stalled_after_s`` ago (at least :data:`ORPHAN_AFTER_S`): their worker lost
+    the connection between the store's write and procrastinate's own; alive and beating, it is
+    never stalled, and its queue job would stay ``doing`` for good. The count deleted."""
+    rows = await app.connector.execute_query_all_async(
+        query=ENDED_SQL,
+        queue=QUEUE_NAME,
+        ended_after_s=max(ORPHAN_AFTER_S, settings.queue_stalled_after_s),
+    )
+    finished = 0
+    for row in rows:
+        status = Status.SUCCEEDED if row["status"] == "succeeded" else Status.FAILED
+        try:
+            await app.job_manager.finish_job_by_id_async(row["id"], status, delete_job=True)
+            finished += 1
+            log.warning(
+                "queue job %d: its job %s ended; the queue job is finished",
+                row["id"],
+                row["status"],
+            )
+        except queue_errors.ProcrastinateException:  # its worker or another sweep finished it
+            continue
+    return finished
 
 
 __all__ = [

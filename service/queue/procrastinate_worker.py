@@ -99,10 +99,14 @@ async def _sweep(app: procrastinate.App, settings: Settings) -> None:
     """The recovery sweep, forever (each failure logged, never fatal)."""
     while True:
         try:
-            retried, queued = await recover(app, settings)
-            if retried or queued:
+            retried, queued, finished = await recover(app, settings)
+            if retried or queued or finished:
                 log.info(
-                    "recovery sweep: %d stalled jobs retried, %d queued again", retried, queued
+                    "recovery sweep: %d stalled jobs retried, %d queued again, %d queue jobs of "
+                    "ended jobs finished",
+                    retried,
+                    queued,
+                    finished,
                 )
         except Exception as exc:
             log.warning(

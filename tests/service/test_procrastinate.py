@@ -9,6 +9,7 @@ row, and no procrastinate job is left waiting or running for a job that ended.
 
 from __future__ import annotations
 
+import asyncio
 import contextlib
 import json
 import os
@@ -24,7 +25,7 @@ import httpx
 import pytest
 from sqlalchemy import create_engine, text
 
-from service.queue.procrastinate_queue import ProcrastinateQueue
+from service.queue.procrastinate_queue import ProcrastinateQueue, make_app, recover
 from service.settings import Settings
 from service.store.records import JobStatus
 from service.store.store import Store
@@ -177,6 +178,10 @@ class Cell:
         with self.engine.connect() as connection:
             return list(connection.execute(text(query), params))
 
+    def sql_write(self, query: str, **params: Any) -> None:
+        with self.engine.begin() as connection:
+            connection.execute(text(query), params)
+
     def worker_of(self, job_id: str) -> str:
         """The worker that claimed the job last (``host:supervisor pid:slot``)."""
         return str(self.sql("SELECT worker_id FROM jobs WHERE id = :id", id=job_id)[0][0])
@@ -189,11 +194,15 @@ class Cell:
         )
         assert sorted(n for _, n in rows) == [1] * len(job_ids), rows
 
-    def assert_queue_settled(self) -> None:
-        """No queue job is waiting or running: every one ended (and was deleted)."""
-        left = self.sql(
+    def unsettled(self) -> list[Any]:
+        """The queue jobs waiting or running."""
+        return self.sql(
             "SELECT id, status, args FROM procrastinate_jobs WHERE status IN ('todo', 'doing')"
         )
+
+    def assert_queue_settled(self) -> None:
+        """No queue job is waiting or running: every one ended (and was deleted)."""
+        left = self.unsettled()
         assert left == [], left
 
     def close(self) -> None:
@@ -285,7 +294,10 @@ def test_database_connections_cut_mid_run_nothing_is_lost_or_stuck(cell: Cell) -
             finished = [wait_done(client, i) for i in ids]
         assert [j["status"] for j in finished] == ["succeeded"] * len(ids), cell.logs()
         cell.assert_one_result_each(ids)
-        cell.assert_queue_settled()
+        # A worker whose connection was cut between the store's write of a job's end and
+        # procrastinate's own leaves that queue job running; a recovery sweep finishes it once
+        # the job ended queue_stalled_after_s ago (here ORPHAN_AFTER_S, 5 s).
+        wait_for("the queue to settle", lambda: not cell.unsettled(), 30.0)
         assert all(p.poll() is None for p in cell.workers)
     finally:
         api.kill()
@@ -387,3 +399,31 @@ def test_a_job_that_kills_its_worker_each_time_ends_failed_as_a_poison_job(cell:
     assert cell.sql("SELECT count(*) FROM results WHERE job_id = :id", id=job_id)[0][0] == 0
     cell.assert_queue_settled()
     assert command.poll() is None  # the supervisor lives on and restarted its worker
+
+
+def test_a_queue_job_left_running_for_an_ended_job_is_finished_by_the_sweep(cell: Cell) -> None:
+    # The state a cut connection leaves: the store has the job's end, procrastinate still has
+    # its queue job running (its worker wrote the one and lost the other).
+    ended, running = cell.submit(slow_job()), cell.submit(slow_job())
+    cell.sql_write(
+        "UPDATE procrastinate_jobs SET status = 'doing' WHERE queueing_lock = ANY(:ids)",
+        ids=[ended, running],
+    )
+    cell.sql_write(
+        "UPDATE jobs SET status = 'succeeded', updated_at = now() - interval '1 minute' "
+        "WHERE id = :id",
+        id=ended,
+    )
+    app = make_app(cell.settings)
+
+    async def sweep() -> tuple[int, int, int]:
+        async with app.open_async():
+            return await recover(app, cell.settings)
+
+    retried, queued, finished = asyncio.run(sweep())
+    assert finished == 1
+    left = {args["job_id"]: status for _, status, args in cell.unsettled()}
+    # The running job's queue job has no worker: the stalled-job sweep queues it again.
+    assert left == {running: "todo"}, left
+    assert retried == 1 and queued == 0
+    assert cell.job(ended).status is JobStatus.SUCCEEDED

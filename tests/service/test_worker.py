@@ -325,6 +325,32 @@ def test_a_lost_claim_writes_nothing(sqlite_store: Store, sqlite_settings: Setti
     assert store.heartbeat(fresh.token, LEASE_S) is LeaseAnswer.RENEWED
 
 
+def test_a_result_write_cut_off_by_the_database_is_written_again(
+    sqlite_store: Store, sqlite_settings: Settings, sqlite_url: str, monkeypatch: Any
+) -> None:
+    """A connection that drops at the job's last write fails that transaction whole; the
+    worker writes the result again instead of failing a solved job."""
+    store = sqlite_store
+    job = submit(store, flat_table())
+    claim = store.claim_next("w", LEASE_S, 3)
+    assert claim is not None
+    real_finish, cuts = store.finish, []
+
+    def finish(*args: Any, **kwargs: Any) -> bool:
+        if len(cuts) < 2:  # the database drops the first two attempts' connections
+            cuts.append(1)
+            raise sa.exc.OperationalError(
+                "INSERT INTO results ...", {}, Exception("terminating connection")
+            )
+        return real_finish(*args, **kwargs)
+
+    monkeypatch.setattr(store, "finish", finish)
+    outcome = Worker(store, sqlite_settings, "w").run_job(claim)
+    assert outcome == "succeeded" and len(cuts) == 2
+    assert store.get_job(TENANT, job.id).status is JobStatus.SUCCEEDED  # type: ignore[union-attr]
+    assert result_rows(sqlite_url, job.id) == 1
+
+
 def test_progress_is_stored_and_the_last_report_is_flushed(
     sqlite_store: Store, sqlite_settings: Settings
 ) -> None:
