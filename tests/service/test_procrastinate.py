@@ -10,6 +10,7 @@ row, and no procrastinate job is left waiting or running for a job that ended.
 from __future__ import annotations
 
 import asyncio
+import concurrent.futures
 import contextlib
 import json
 import os
@@ -420,7 +421,9 @@ def test_a_queue_job_left_running_for_an_ended_job_is_finished_by_the_sweep(cell
         async with app.open_async():
             return await recover(app, cell.settings)
 
-    retried, queued, finished = asyncio.run(sweep())
+    # In a thread of its own: the suite may leave an event loop running in this one.
+    with concurrent.futures.ThreadPoolExecutor(1) as pool:
+        retried, queued, finished = pool.submit(asyncio.run, sweep()).result()
     assert finished == 1
     left = {args["job_id"]: status for _, status, args in cell.unsettled()}
     # The running job's queue job has no worker: the stalled-job sweep queues it again.
