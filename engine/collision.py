@@ -24,8 +24,8 @@ say a pair might be close. This module does the same, batched over path samples:
   exactly; the bound is reported instead.
 * Exact: in the same kernel, in closed form, capsule-capsule self pairs (past their bounding
   spheres, like every pair) and capsule (or sphere) against a box (the environment's, a box
-  part, carried boxes); every other pair (a box shape, a mesh part) by coal's signed distance (GJK/EPA), with reused
-  geometries, requests and transforms.
+  part, carried boxes); every other pair (a box shape, a mesh part) by coal's signed
+  distance (GJK/EPA), with reused geometries, requests and transforms.
 
 Sign convention everywhere: positive = clearance (metres), negative = penetration. For convex
 pairs that go through coal the negative value is coal's translational penetration depth (EPA);
@@ -1183,15 +1183,17 @@ class CollisionScene:
         carrier_poses: Array | None = None,
     ) -> tuple[list[Array], float]:
         """The table's distances as they come, before :meth:`distances` caps them at
-        ``cutoff``: its columns ``(N, k)`` in its order (part, environment, self pairs, then
-        carried where the scene carries boxes), and the cap (inf: none). For a caller that only
-        sums or takes the minimum of them (the clearance penalty), without the table's names,
-        indices and per-sample minimum. Arguments and errors as :meth:`distances`."""
+        ``cutoff``: its four groups of columns ``(N, k)`` in its order (part, environment, self
+        pairs, carried; the last without columns where the scene carries no box), and the cap
+        (inf: none). For a caller that only sums or takes the minimum of them (the clearance
+        penalty), without the table's names, indices and per-sample minimum. Arguments and
+        errors as :meth:`distances`."""
         part, env, _, selfd, (car, _), _ = self._distance_columns(
             frames, part_poses, exact_below, carrier_poses
         )
-        columns = [part, env, selfd] + ([car] if self._carried.count else [])
-        return columns, self.cutoff
+        if not self._carried.count:
+            car = np.empty((car.shape[0], 0))
+        return [part, env, selfd, car], self.cutoff
 
     def _distance_columns(
         self,

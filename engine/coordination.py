@@ -20,7 +20,12 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from engine.path import PathSamples
-from engine.positioners.down_hand import branch_count, down_hand_angles, gravity_deviation
+from engine.positioners.down_hand import (
+    branch_count,
+    down_hand_angles,
+    gravity_deviation,
+    gravity_in,
+)
 from engine.positioners.model import PositionerModel
 from engine.transforms import (
     Array,
@@ -168,8 +173,7 @@ class Coordination:
             return False
         if not self.down_hand:
             return not self.free
-        v = np.einsum("bji,j->bi", base[:, :3, :3], self.gravity / np.linalg.norm(self.gravity))
-        bits = np.ascontiguousarray(v).view(np.int64)
+        bits = gravity_in(base, self.gravity).view(np.int64)
         return bool(np.all(bits == bits[0]))
 
     def carry(self, base: Array, samples: PathSamples, extra: Array | None = None) -> Carried:

@@ -246,9 +246,10 @@ def _candidates(
     q_all = np.concatenate([part for d in drawn for part in (paper, d)])
     per = len(paper) + samples
     T = robot.chain.forward(q_all)
+    torch = compose_all(T, problem.tcp[None]).reshape(-1, 4, 4)  # [robot][tool]
     coordination = problem.coordination
     if coordination is not None:  # sec. 8.1: the torch's approach axis along gravity
-        torch = coordination.align_torch(compose_all(T, problem.tcp[None]).reshape(-1, 4, 4))
+        torch = coordination.align_torch(torch)
         T = compose_all(torch, problem.tcp_inverse[None]).reshape(-1, 4, 4)
     which = np.repeat(np.asarray(branches), per)
     q_b, _ = solve_branches(problem, T[:, None], which)
@@ -256,7 +257,7 @@ def _candidates(
     point = problem.frames[len(problem.frames) // 2]
     # [part] = [robot][tool][point(mid)]^-1, eq. 1 solved for the part; with a positioner
     # eq. 29 then gives its base, at the angles the start assumes mid-path.
-    placed = compose_all(compose_all(T, problem.tcp[None]), inverse(point)[None]).reshape(-1, 4, 4)
+    placed = compose_all(torch, inverse(point)[None]).reshape(-1, 4, 4)
     if coordination is not None:
         placed = coordination.base_for(placed, coordination.start_angles())
     X_all = problem.variables.clip(problem.full_placements(matrix_to_placement(placed)))

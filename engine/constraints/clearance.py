@@ -64,8 +64,6 @@ class Clearance(Constraint):
             cutoff,
             None if carriers is None else carriers.reshape((B * S,) + carriers.shape[2:]),
         )
-        if len(columns) == 3:  # no carried boxes: an empty fourth group, one kernel signature
-            columns.append(np.empty((B * S, 0)))
         part, env, selfd, carried = (np.ascontiguousarray(c) for c in columns)
         per_sample, nearest = np.empty(B * S), np.empty(B * S)
         _shortfall(part, env, selfd, carried, cap, sd, per_sample, nearest)

@@ -49,14 +49,16 @@ class SerialChain:
         constant 4x4 matrices A, B, C per joint (:meth:`_rodrigues_terms`), so each joint
         costs one product with the frame before it. One compiled loop over the samples.
         """
-        q = np.asarray(q, dtype=float)
+        flat, lead = self._flat(q)
         n = self.n_joints
-        lead = q.shape[:-1]
-        A, B, C = self._rodrigues_terms()
-        flat = np.ascontiguousarray(q.reshape(-1, n))
         out = np.empty((flat.shape[0], n + 2, 4, 4))
-        _frames(flat, A, B, C, np.array(self.flange, dtype=float), out)
+        _frames(flat, *self._rodrigues_terms(), np.array(self.flange, dtype=float), out)
         return out.reshape(lead + (n + 2, 4, 4))
+
+    def _flat(self, q: Array) -> tuple[Array, tuple[int, ...]]:
+        """Joint values ``q (..., n)`` as one contiguous ``(M, n)`` stack, and the lead shape."""
+        q = np.asarray(q, dtype=float)
+        return np.ascontiguousarray(q.reshape(-1, self.n_joints)), q.shape[:-1]
 
     def _rodrigues_terms(self) -> tuple[Array, Array, Array]:
         """``(n, 4, 4)`` each: origin, origin @ [a]x and origin @ [a]x^2 (rotation block only)."""
@@ -76,13 +78,9 @@ class SerialChain:
         """Pose of ``tool0`` in the base frame, ``(..., 4, 4)``: the last of :meth:`frames`,
         by the same products, without storing the links' frames (a start's thousands of
         candidate poses need only the flange's)."""
-        q = np.asarray(q, dtype=float)
-        n = self.n_joints
-        lead = q.shape[:-1]
-        A, B, C = self._rodrigues_terms()
-        flat = np.ascontiguousarray(q.reshape(-1, n))
+        flat, lead = self._flat(q)
         out = np.empty((flat.shape[0], 4, 4))
-        _flange(flat, A, B, C, np.array(self.flange, dtype=float), out)
+        _flange(flat, *self._rodrigues_terms(), np.array(self.flange, dtype=float), out)
         return out.reshape(lead + (4, 4))
 
     def jacobian(self, q: Array, frames: Array | None = None) -> Array:

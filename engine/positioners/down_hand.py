@@ -112,6 +112,13 @@ def branch_count(positioner: PositionerModel) -> int:
     return 2 if positioner.n_joints == 2 else 1
 
 
+def gravity_in(R_base: Array, g: Array) -> Array:
+    """``(B, 3)`` unit gravity ``g (3,)`` in each base frame ``R_base (B, 3, 3)`` (or
+    ``(B, 4, 4)``): ``R^T g / |g|``, all that a base's down-hand angles depend on (eq. 25-28)."""
+    g = np.asarray(g, dtype=float)
+    return np.ascontiguousarray(np.einsum("bji,j->bi", R_base[:, :3, :3], g / np.linalg.norm(g)))
+
+
 def _directions(R_base: Array, u: Array, g: Array, R0: Array) -> tuple[Array, Array]:
     """``v (B, 3)``: unit gravity in each positioner base frame; ``p (S, 3)``: the unit
     approach axes in the base frame at theta = 0 (the chain's fixed rotations applied)."""
@@ -122,8 +129,7 @@ def _directions(R_base: Array, u: Array, g: Array, R0: Array) -> tuple[Array, Ar
         raise ValueError(f"R_base must be (B, 3, 3) or (B, 4, 4), got {R_base.shape}")
     if u.ndim != 2 or u.shape[1] != 3 or g.shape != (3,):
         raise ValueError(f"u must be (S, 3) and g (3,), got {u.shape} and {g.shape}")
-    g = g / np.linalg.norm(g)
-    v = np.ascontiguousarray(np.einsum("bji,j->bi", R_base[:, :3, :3], g))
+    v = gravity_in(R_base, g)
     u = u / np.linalg.norm(u, axis=1, keepdims=True)
     p = np.ascontiguousarray(u @ R0.T)
     return v, p
